@@ -1,0 +1,143 @@
+"""In-memory structures of dataset format v1 (docs/dataset-format.md).
+
+Arrays are NumPy. Shapes use the letters of DESIGN.md section 3: T frames, V body
+vertices, N scene vertices, F faces, J joints, K keypoints, H x W images.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+@dataclass
+class SceneMesh:
+    """Rest scene mesh in world coordinates (z up).
+
+    vertices: (N, 3) float64, metres.
+    faces: (F, 3) int64, counter-clockwise seen from outside (outward normals).
+    labels: (N,) int32, index into ``label_names`` (semantic class per vertex).
+    label_names: list of semantic class names, e.g. ["floor", "sofa_frame", "sofa_seat"].
+    deformable: (N,) bool, True on soft parts.
+    part_ids: (N,) int32, the object instance each vertex belongs to (one closed surface each).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    labels: np.ndarray
+    label_names: list[str]
+    deformable: np.ndarray
+    part_ids: np.ndarray
+
+
+@dataclass
+class CameraInfo:
+    """Static pinhole camera with OpenCV distortion.
+
+    K: (3, 3) intrinsics. dist: (5,) k1, k2, p1, p2, k3.
+    world_to_camera: (4, 4) rigid transform, OpenCV camera frame (x right, y down, z forward).
+    width, height: image size in pixels.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    world_to_camera: np.ndarray
+    width: int
+    height: int
+
+
+@dataclass
+class BodyParamsNP:
+    """Body-model parameters for T frames (NumPy mirror of ``mcd.body.BodyParams``).
+
+    model: body model name ("anny" or "smplx"); model_version: its package/file version.
+    shape: (T, S) Anny phenotypes in [0, 1] or SMPL-X betas.
+    pose: (T, J, 3) axis-angle per articulated joint (the root excluded).
+    global_orient: (T, 3) axis-angle of the root. transl: (T, 3) metres.
+    """
+
+    model: str
+    model_version: str
+    shape: np.ndarray
+    pose: np.ndarray
+    global_orient: np.ndarray
+    transl: np.ndarray
+
+
+@dataclass
+class FrameInputs:
+    """What the method sees for one frame (all in image space of the camera).
+
+    rgb: (H, W, 3) uint8. depth: (H, W) float32 metres (0 = no surface).
+    person_mask: (H, W) bool (the detector's mask). occluder_mask: (H, W) bool.
+    keypoints: (25, 3) float32 OpenPose BODY_25 (x, y, confidence); confidence 0 = missing.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    person_mask: np.ndarray
+    occluder_mask: np.ndarray
+    keypoints: np.ndarray
+
+
+@dataclass
+class GroundTruth:
+    """Exact ground truth of a sequence, T frames.
+
+    body: settled body parameters per frame.
+    joints: (T, J, 3) and vertices: (T, V, 3) of the posed body, world frame.
+    scene_vertices: (T, N, 3) deformed scene, same vertex order as the rest mesh.
+    body_contact: (T, V) bool, body vertices within 1 cm of the deformed scene.
+    scene_contact: (T, N) bool, scene vertices touched by the body.
+    contact_forces: (T,) float, summed contact normal force on the body (N).
+    certificates: per-frame dicts (force_ratio, max_speed, warnings, ...).
+    sim_meta: simulation metadata (timestep, solver, materials, ...).
+    occlusion_fraction: (T,) float, achieved fraction of the requested occlusion target.
+    """
+
+    body: BodyParamsNP
+    joints: np.ndarray
+    vertices: np.ndarray
+    scene_vertices: np.ndarray
+    body_contact: np.ndarray
+    scene_contact: np.ndarray
+    contact_forces: np.ndarray
+    certificates: list[dict[str, Any]]
+    sim_meta: dict[str, Any]
+    occlusion_fraction: np.ndarray | None = None
+
+
+@dataclass
+class Sequence:
+    """One recorded or generated sequence.
+
+    frames: list of T FrameInputs (or an ``mcd.io.lazy.LazyFrames`` that reads each frame on
+    access); fps: frame rate. gt is None for real recordings.
+    meta: free-form per-sequence metadata, stored in sequence.json (the dataset-wide generator
+    config, seed and package versions are in dataset.json).
+    """
+
+    name: str
+    scene: SceneMesh
+    camera: CameraInfo
+    frames: list[FrameInputs]
+    fps: float
+    gt: GroundTruth | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        """T, the number of frames."""
+        return len(self.frames)
+
+    def keypoints_array(self) -> np.ndarray:
+        """(T, 25, 3) float32 BODY_25 keypoints of all frames, without decoding lazy images."""
+        preloaded = getattr(self.frames, "keypoints", None)
+        if preloaded is not None:
+            return preloaded
+        if not self.frames:
+            return np.zeros((0, 25, 3), np.float32)
+        return np.stack([np.asarray(f.keypoints, np.float32) for f in self.frames])

@@ -1,0 +1,19 @@
+"""Numerical tolerances used across the package, in one place.
+
+Units follow DESIGN.md section 3: metres, radians, pixels for image quantities.
+"""
+
+#: Smallest length treated as non-zero (m); guards divisions by edge lengths, norms.
+EPS_LENGTH = 1e-9
+#: Smallest area treated as a non-degenerate triangle (m^2).
+EPS_AREA = 1e-12
+#: Two vertices closer than this are merged when cleaning a mesh (m).
+MERGE_DISTANCE = 1e-7
+
+# --- camera (mcd.camera)
+#: Depths below this are clamped before the perspective division (m); keeps points at or behind the camera finite.
+MIN_PROJECT_DEPTH = 1e-3
+#: Undistortion iterates until the reprojection error is below this (pixels).
+UNDISTORT_TOL_PX = 1e-6
+#: Largest |R R^T - I| and |det R - 1| accepted for a stored rigid transform (mcd.io).
+RIGID_TRANSFORM_TOL = 1e-5

@@ -1,0 +1,122 @@
+import numpy as np
+import pytest
+import torch
+
+from mcd.body import BODY25_NAMES, PART_NAMES, BodyParams, load_body_model, load_params
+from tests.smplx_fixture import write_fake_smplx
+
+
+@pytest.fixture(scope="module", params=["full", "low"])
+def anny(request):
+    return load_body_model("anny", request.param)
+
+
+def test_outputs_are_batched_and_named(anny):
+    p = anny.default_params(3)
+    out = anny(p)
+    V = anny.num_vertices
+    assert out.vertices.shape == (3, V, 3)
+    assert out.keypoints.shape == (3, 25, 3)
+    assert out.joints.shape == (3, len(anny.joint_names), 3)
+    assert anny.faces.max() < V
+    assert anny.part_labels.shape == (V,)
+    # every named part is present
+    assert set(np.unique(anny.part_labels.numpy())) == set(range(len(PART_NAMES)))
+
+
+def test_rest_height_adult_range(anny):
+    shape = torch.tensor([[g, 0.5, 0.5, 0.5, h, 0.5] for g in (0.0, 1.0) for h in (0.4, 0.5, 0.7)])
+    p = anny.default_params(len(shape)).replace(shape=shape)
+    z = anny(p).vertices[..., 2]
+    height = (z.max(1).values - z.min(1).values).numpy()
+    assert np.all(height > 1.40) and np.all(height < 2.05), height
+
+
+def test_body25_order(anny):
+    kp = anny(anny.default_params(1)).keypoints[0].numpy()
+    idx = {n: i for i, n in enumerate(BODY25_NAMES)}
+    # rest frame: left side at +x, z up
+    for part in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle", "eye", "ear", "heel", "big_toe"):
+        assert kp[idx[f"left_{part}"], 0] > kp[idx[f"right_{part}"], 0], part
+    assert kp[idx["nose"], 2] > kp[idx["neck"], 2]
+    np.testing.assert_allclose(kp[idx["mid_hip"]], 0.5 * (kp[idx["left_hip"]] + kp[idx["right_hip"]]), atol=1e-6)
+
+
+def test_low_and_full_keypoints_agree():
+    full, low = load_body_model("anny", "full"), load_body_model("anny", "low")
+    p = full.default_params(1)
+    p.pose[0, full.pose_index(["lowerleg01.L"])[0], 0] = 1.2
+    d = (full(p).keypoints - low(p).keypoints).norm(dim=-1)
+    assert d.max() < 0.03, d
+
+
+def test_finite_difference_gradient():
+    model = load_body_model("anny", "low").double()
+    try:
+        p = model.default_params(1)
+        idx = model.pose_index(["upperleg01.L", "lowerleg01.R", "spine03"])
+        sel_vertices = torch.arange(0, model.num_vertices, 97)
+
+        def f(pose_sub, orient, transl, shape):
+            pose = p.pose.clone()
+            pose[0, idx] = pose_sub
+            out = model(BodyParams(shape=shape, pose=pose, global_orient=orient, transl=transl))
+            return out.vertices[0, sel_vertices], out.keypoints[0, :9]
+
+        inputs = (torch.full((3, 3), 0.2, dtype=torch.float64, requires_grad=True),
+                  torch.tensor([[0.1, -0.2, 0.3]], dtype=torch.float64, requires_grad=True),
+                  torch.tensor([[0.5, 0.1, 2.0]], dtype=torch.float64, requires_grad=True),
+                  torch.tensor([[0.4, 0.5, 0.6, 0.3, 0.55, 0.45]], dtype=torch.float64, requires_grad=True))
+        assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-5, rtol=1e-3)
+    finally:
+        model.float()
+
+
+def test_params_round_trip(tmp_path, anny):
+    p = anny.default_params(2)
+    p.pose.normal_(0, 0.1, generator=torch.Generator().manual_seed(0))
+    p.transl[:] = torch.tensor([0.1, 0.2, 3.0])
+    anny.save(tmp_path / "p.npz", p)
+    back = load_params(tmp_path / "p.npz")
+    assert back.model_name == "anny" and back.model_version == anny.version
+    for name in ("shape", "pose", "global_orient", "transl"):
+        torch.testing.assert_close(getattr(back.params, name), getattr(p, name))
+
+
+def test_bad_params_name_the_field(anny):
+    p = anny.default_params(2)
+    with pytest.raises(ValueError, match="BodyParams.transl"):
+        anny(p.replace(transl=torch.zeros(2, 2)))
+    with pytest.raises(ValueError, match="unknown body part"):
+        anny.part_mask("tail")
+
+
+def test_global_orient_and_translation_are_rigid(anny):
+    p = anny.default_params(1)
+    rest = anny(p).vertices[0]
+    q = p.replace(global_orient=torch.tensor([[0.0, 0.0, np.pi / 2]]), transl=torch.tensor([[1.0, 2.0, 3.0]]))
+    moved = anny(q).vertices[0]
+    expect = rest @ torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]).T + torch.tensor([1.0, 2.0, 3.0])
+    torch.testing.assert_close(moved, expect, atol=1e-5, rtol=0)
+
+
+def test_smplx_path_on_generated_file(tmp_path):
+    write_fake_smplx(tmp_path)
+    model = load_body_model("smplx", model_path=tmp_path)
+    p = model.default_params(2)
+    p.pose.requires_grad_(True)
+    out = model(p)
+    assert out.vertices.shape == (2, model.num_vertices, 3)
+    assert out.keypoints.shape == (2, 25, 3)
+    assert out.main_joints.shape[1] == 20
+    out.keypoints.sum().backward()
+    assert torch.isfinite(p.pose.grad).all()
+    kp = out.keypoints[0].detach().numpy()
+    idx = {n: i for i, n in enumerate(BODY25_NAMES)}
+    # the fixture's layout: left side at +x, y up
+    assert kp[idx["left_shoulder"], 0] > kp[idx["right_shoulder"], 0]
+    assert kp[idx["neck"], 1] > kp[idx["mid_hip"], 1]
+    model.save(tmp_path / "s.npz", p.detach())
+    assert load_params(tmp_path / "s.npz").model_name == "smplx"
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_body_model("smplx", model_path=tmp_path / "missing")

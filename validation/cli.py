@@ -1,0 +1,51 @@
+"""The ``mcd`` command: a thin dispatcher over the packages' commands.
+
+Each command module exposes ``add_parser(subparsers)``, which registers its
+arguments and sets ``func(args) -> int``.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: Command modules, in the order ``mcd --help`` lists them.
+COMMAND_MODULES = (
+    "synth.generate",
+    "validation.fit",
+    "validation.evaluate",
+    "validation.bench",
+    "validation.stress",
+    "validation.regress",
+    "validation.demo",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mcd",
+        description="MoCapDeform: monocular 3D human motion capture in deformable scenes.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
