@@ -120,3 +120,21 @@ def test_smplx_path_on_generated_file(tmp_path):
     assert load_params(tmp_path / "s.npz").model_name == "smplx"
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_body_model("smplx", model_path=tmp_path / "missing")
+
+
+def test_transform_params_matches_transforming_vertices(tmp_path):
+    import roma
+
+    for model in (load_body_model("anny", "low"),
+                  load_body_model("smplx", model_path=write_fake_smplx(tmp_path))):
+        from mcd.body import transform_params
+
+        p = model.default_params(2)
+        p.pose.normal_(0, 0.2, generator=torch.Generator().manual_seed(1))
+        p.global_orient[:] = torch.tensor([0.3, -0.5, 0.2])
+        p.transl[:] = torch.tensor([0.2, -0.1, 1.5])
+        A = roma.rotvec_to_rotmat(torch.tensor([0.4, 0.1, -1.0]))
+        b = torch.tensor([1.0, -2.0, 0.5])
+        expect = model(p).vertices @ A.T + b
+        got = model(transform_params(model, p, A, b)).vertices
+        torch.testing.assert_close(got, expect, atol=1e-4, rtol=0)

@@ -8,6 +8,7 @@ from mcd.body.base import (
     LoadedParams,
     load_params,
     save_params,
+    transform_params,
 )
 from mcd.body.body25 import BODY25_FLIP, BODY25_NAMES
 
@@ -29,5 +30,5 @@ def load_body_model(kind: str = "anny", resolution: str = "full", model_path=Non
 
 __all__ = [
     "BODY25_FLIP", "BODY25_NAMES", "MAIN_JOINTS", "PART_NAMES", "BodyModel", "BodyOutput",
-    "BodyParams", "LoadedParams", "load_body_model", "load_params", "save_params",
+    "BodyParams", "LoadedParams", "load_body_model", "load_params", "save_params", "transform_params",
 ]

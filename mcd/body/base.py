@@ -209,3 +209,28 @@ class BodyModel(torch.nn.Module):
 
     def save(self, path: str | Path, params: BodyParams) -> None:
         save_params(path, params, self.name, self.version)
+
+
+def transform_params(model: BodyModel, params: BodyParams, rotation: torch.Tensor,
+                     translation: torch.Tensor) -> BodyParams:
+    """Parameters of the same bodies after the rigid map x -> rotation @ x + translation.
+
+    rotation: (3, 3); translation: (3,). The model rotates about its root joint j0
+    (which depends on shape), so transl' = A (j0 + t) + b - j0 and orient' = A R.
+    """
+    import roma
+
+    dt = params.pose.dtype
+    A = torch.as_tensor(rotation, dtype=dt)
+    b = torch.as_tensor(translation, dtype=dt)
+    if A.shape != (3, 3) or b.shape != (3,):
+        raise ValueError(f"transform_params: expected rotation (3, 3) and translation (3,), "
+                         f"got {tuple(A.shape)} and {tuple(b.shape)}")
+    at_origin = params.replace(global_orient=torch.zeros_like(params.global_orient),
+                               transl=torch.zeros_like(params.transl), pose=torch.zeros_like(params.pose))
+    with torch.no_grad():
+        j0 = model(at_origin).joints[:, 0].to(dt)
+    R = roma.rotvec_to_rotmat(params.global_orient)
+    orient = roma.rotmat_to_rotvec(A @ R)
+    transl = (j0 + params.transl) @ A.T + b - j0
+    return params.replace(global_orient=orient, transl=transl)
