@@ -291,7 +291,7 @@ def intrinsics_from_fov(width: int, height: int, fov_deg: float, axis: str = "ve
 
 
 # ----------------------------------------------------------------------------- the camera object
-@dataclass
+@dataclass(eq=False)
 class Camera:
     """A static camera: a thin holder over the pure functions above.
 
@@ -315,7 +315,8 @@ class Camera:
         if self.dist.shape != (5,):
             raise ValueError(f"Camera.dist: expected shape (5,), got {self.dist.shape}")
         if self.world_to_camera.shape != (4, 4):
-            raise ValueError(f"Camera.world_to_camera: expected shape (4, 4), got {self.world_to_camera.shape}")
+            raise ValueError(
+                f"Camera.world_to_camera: expected shape (4, 4), got {self.world_to_camera.shape}")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ValueError(f"Camera: expected positive width/height, got {self.width}x{self.height}")
         self.width, self.height = int(self.width), int(self.height)

@@ -17,3 +17,13 @@ MIN_PROJECT_DEPTH = 1e-3
 UNDISTORT_TOL_PX = 1e-6
 #: Largest |R R^T - I| and |det R - 1| accepted for a stored rigid transform (mcd.io).
 RIGID_TRANSFORM_TOL = 1e-5
+
+# --- geometry (mcd.geometry)
+#: ARAP stops when the relative energy decrease of one local-global iteration falls below this.
+ARAP_ENERGY_RTOL = 1e-5
+
+# --- Stage 2 raycast contacts (mcd.stages.raycast_contacts)
+#: Body-surface crossings within this distance (m) in front of a contact vertex belong to the vertex itself.
+RAYCAST_BODY_LAYER_TOL = 1e-2
+#: Body-surface crossings of one ray closer than this (m) are one crossing (a ray through a shared edge).
+RAYCAST_DUPLICATE_HIT_TOL = 1e-4

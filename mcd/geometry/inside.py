@@ -22,7 +22,8 @@ def _face_parts(faces: np.ndarray, part_ids, n_vertices: int) -> np.ndarray:
         raise ValueError(f"part_ids: expected shape ({n_vertices},), got {parts.shape}")
     fp = parts[faces]
     if (fp != fp[:, :1]).any():
-        raise ValueError("part_ids: a face joins vertices of different parts; parts must be separate surfaces")
+        raise ValueError(
+            "part_ids: a face joins vertices of different parts; parts must be separate surfaces")
     return fp[:, 0]
 
 

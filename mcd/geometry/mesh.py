@@ -103,9 +103,11 @@ class CleanMeshResult:
         """
         vertices_clean = np.asarray(vertices_clean)
         if vertices_clean.shape != self.vertices.shape:
-            raise ValueError(f"vertices_clean: expected shape {self.vertices.shape}, got {vertices_clean.shape}")
+            raise ValueError(
+                f"vertices_clean: expected shape {self.vertices.shape}, got {vertices_clean.shape}")
         if len(vertices_input) != len(self.vertex_map):
-            raise ValueError(f"vertices_input: expected {len(self.vertex_map)} rows, got {len(vertices_input)}")
+            raise ValueError(
+                f"vertices_input: expected {len(self.vertex_map)} rows, got {len(vertices_input)}")
         out = np.array(vertices_input, dtype=np.float64, copy=True)
         keep = self.vertex_map >= 0
         out[keep] = vertices_clean[self.vertex_map[keep]]
