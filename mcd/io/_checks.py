@@ -5,14 +5,28 @@ dict, so one set of letters stays consistent across all the files of a sequence.
 """
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
+from mcd.io._files import read_json
 from mcd.io.errors import DatasetFormatError
 
 Shape = tuple[int | str | None, ...]
+TOP_LEVEL = "(top level)"
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+
+
+def check_name(value: Any, source: str, field: str) -> str:
+    """A sequence name usable as a folder name: letters, digits, '_', '.', '-', not hidden."""
+    if not isinstance(value, str) or not _NAME_RE.match(value):
+        raise DatasetFormatError(
+            source, field, "a folder name of letters, digits, '_', '.', '-' (not starting with '.')", repr(value)
+        )
+    return value
 
 
 def _fmt_shape(shape: Shape, dims: dict[str, int]) -> str:
@@ -120,6 +134,14 @@ def check_index_range(value: np.ndarray, source: str, field: str, upper: int, wh
         )
 
 
+def check_intrinsics(K: np.ndarray, source: str, field: str) -> None:
+    """(3, 3) pinhole intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0."""
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and np.array_equal(K[2], [0.0, 0.0, 1.0])):
+        raise DatasetFormatError(
+            source, field, "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", str(K.tolist())
+        )
+
+
 def check_rigid(T: np.ndarray, source: str, field: str, tol: float) -> None:
     """(4, 4) homogeneous rigid transform: rotation block orthonormal with det +1."""
     R = T[:3, :3]
@@ -141,10 +163,25 @@ def get_field(obj: Any, key: str, source: str, prefix: str = "") -> Any:
     """``obj[key]`` of a JSON object, with an error naming ``prefix.key`` when it is absent."""
     path = f"{prefix}.{key}" if prefix else key
     if not isinstance(obj, dict):
-        raise DatasetFormatError(source, prefix or "(top level)", "a JSON object", type(obj).__name__)
+        raise DatasetFormatError(source, prefix or TOP_LEVEL, "a JSON object", type(obj).__name__)
     if key not in obj:
         raise DatasetFormatError(source, path, "this field to be present", f"missing (fields present: {sorted(obj)})")
     return obj[key]
+
+
+def read_json_object(path) -> dict[str, Any]:
+    """Parse a JSON file whose top level must be an object."""
+    return json_type(read_json(path), str(path), TOP_LEVEL, dict, "a JSON object")
+
+
+def check_format_version(data: dict[str, Any], source: str, supported: int) -> int:
+    """The ``format_version`` field must be the integer this reader supports."""
+    version = json_type(get_field(data, "format_version", source), source, "format_version", int, "an integer")
+    if version != supported:
+        raise DatasetFormatError(
+            source, "format_version", f"{supported} (the version this reader supports)", repr(version)
+        )
+    return version
 
 
 def json_type(value: Any, source: str, field: str, types: type | tuple[type, ...], what: str) -> Any:
@@ -160,7 +197,7 @@ def json_positive(value: Any, source: str, field: str, integer: bool) -> int | f
     """A positive int (``integer``) or a positive finite number."""
     what = "a positive integer" if integer else "a positive number"
     json_type(value, source, field, int if integer else (int, float), what)
-    if not value > 0 or value != value:
+    if not (value > 0 and math.isfinite(value)):
         raise DatasetFormatError(source, field, what, repr(value))
     return value
 

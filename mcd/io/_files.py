@@ -208,7 +208,9 @@ def read_image(path: str | os.PathLike, field: str = WHOLE_FILE) -> np.ndarray:
         except cv2.error:
             image = None
     if image is None:
-        raise DatasetFormatError(path, field, f"a decodable {path.suffix} image", f"undecodable data ({len(data)} bytes)")
+        raise DatasetFormatError(
+            path, field, f"a decodable {path.suffix} image", f"undecodable data ({len(data)} bytes)"
+        )
     if image.ndim == 3:
         if image.shape[2] == 4:
             image = image[:, :, :3]

@@ -1,7 +1,8 @@
 """Body-parameter npz files (``gt/body_params.npz`` and results' ``body_params.npz``).
 
 Keys: ``model`` and ``model_version`` (0-d str), ``shape`` (T, S), ``pose`` (T, P, 3),
-``global_orient`` (T, 3), ``transl`` (T, 3), all float64 (radians, metres).
+``global_orient`` (T, 3), ``transl`` (T, 3), float64 (radians, metres); readers also accept
+other real dtypes (mcd.body.save_params writes float32) and return float64.
 """
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ def check_body_params(
     for key in ("model", "model_version"):
         value = getattr(params, key)
         if not isinstance(value, str) or (key == "model" and not value):
-            raise DatasetFormatError(source, prefix + key, "a non-empty string" if key == "model" else "a string", repr(value))
+            what = "a non-empty string" if key == "model" else "a string"
+            raise DatasetFormatError(source, prefix + key, what, repr(value))
     arrays = check_arrays(vars(params), BODY_PARAM_SPECS, source, dims, strict=False, prefix=prefix)
     return {"model": np.array(params.model), "model_version": np.array(params.model_version), **arrays}
 
@@ -62,5 +64,6 @@ def read_body_params(
         if value.shape != () or value.dtype.kind != "U":
             raise DatasetFormatError(path, key, "a 0-d str array", f"shape {value.shape} dtype {value.dtype}")
         names[key] = str(value)
-    arrays = check_arrays(data, BODY_PARAM_SPECS, str(path), dims, strict=True)
+    # Not strict: float32 files written by mcd.body.save_params share this layout.
+    arrays = check_arrays(data, BODY_PARAM_SPECS, str(path), dims, strict=False)
     return BodyParamsNP(**names, **arrays)

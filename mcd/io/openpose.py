@@ -53,8 +53,9 @@ class OpenPosePerson:
         return float(self.body[:, 2].sum())
 
 
-def _point_name(field: str, i: int) -> str:
-    return f"{field}[{i}]" + (f" ({BODY25_NAMES[i]})" if field.endswith("pose_keypoints_2d") and i < NUM_BODY25 else "")
+def _point_name(field: str, i: int, count: int) -> str:
+    """``field[i]``, with the BODY_25 joint name for a 25-point body block."""
+    return f"{field}[{i}]" + (f" ({BODY25_NAMES[i]})" if count == NUM_BODY25 else "")
 
 
 def validate_keypoints(
@@ -79,21 +80,21 @@ def validate_keypoints(
     if bad.any():
         i, j = (int(v) for v in np.argwhere(bad)[0])
         raise DatasetFormatError(
-            source, _point_name(field, i), "finite (x, y, confidence)",
+            source, _point_name(field, i, len(keypoints)), "finite (x, y, confidence)",
             f"{'xyc'[j]} = {keypoints[i, j]} ({int(bad.any(axis=1).sum())} keypoints with NaN/inf)",
         )
     conf = keypoints[:, 2]
     out = np.flatnonzero((conf < 0) | (conf > 1))
     if out.size:
         i = int(out[0])
-        raise DatasetFormatError(source, _point_name(field, i), "confidence in [0, 1]", f"{conf[i]}")
+        raise DatasetFormatError(source, _point_name(field, i, len(keypoints)), "confidence in [0, 1]", f"{conf[i]}")
     if width is not None and height is not None:
         x, y = keypoints[:, 0], keypoints[:, 1]
         outside = (conf > 0) & ((x < -0.5) | (x > width - 0.5) | (y < -0.5) | (y > height - 0.5))
         if outside.any():
             i = int(np.flatnonzero(outside)[0])
             raise DatasetFormatError(
-                source, _point_name(field, i),
+                source, _point_name(field, i, len(keypoints)),
                 f"a point inside the {width}x{height} image ([-0.5, {width - 0.5}] x [-0.5, {height - 0.5}])",
                 f"(x, y) = ({x[i]:.2f}, {y[i]:.2f}) with confidence {conf[i]:.3f} "
                 f"({int(outside.sum())} such keypoints)",
@@ -135,7 +136,8 @@ def read_openpose_people(
                 )
             for i, v in enumerate(values):
                 if isinstance(v, bool) or not isinstance(v, (int, float)):
-                    raise DatasetFormatError(src, _point_name(field, i // 3), "numbers", f"{type(v).__name__} {v!r}")
+                    name = _point_name(field, i // 3, count)
+                    raise DatasetFormatError(src, name, "numbers", f"{type(v).__name__} {v!r}")
             kps = np.asarray(values, dtype=np.float32).reshape(count, 3)
             blocks[attr] = validate_keypoints(kps, width, height, src, field)
         result.append(OpenPosePerson(**blocks))
