@@ -5,7 +5,7 @@
     <out>/<sequence>/result.json          version, method, sequence, T, frame, seed, versions
     <out>/<sequence>/config.json          the resolved method config
     <out>/<sequence>/body_params.npz      per-frame body parameters (layout of gt/body_params.npz)
-    <out>/<sequence>/body.npz             optional: joints (T, J, 3), vertices (T, V, 3)
+    <out>/<sequence>/body.npz             optional: joints (T, J, 3), vertices (T, V, 3), body_contacts (T, V)
     <out>/<sequence>/scene_vertices.npz   optional: deformed scene (T, N, 3), rest-mesh order
     <out>/<sequence>/diagnostics.json     T per-frame dicts: flags, losses, timings
 
@@ -50,6 +50,7 @@ FAILED_FLAGS = frozenset({FLAG_NO_KEYPOINTS, FLAG_FAILED})
 _BODY_SPECS = (
     ArraySpec("joints", ("T", "J", 3), np.float32, "fiu", optional=True),
     ArraySpec("vertices", ("T", "V", 3), np.float32, "fiu", optional=True),
+    ArraySpec("body_contacts", ("T", "V"), np.bool_, "b", optional=True),
 )
 _SCENE_SPECS = (ArraySpec("scene_vertices", ("T", "N", 3), np.float32, "fiu", optional=True),)
 
@@ -67,6 +68,7 @@ class MethodResult:
     scene_vertices: (T, N, 3) float32 deformed scene in rest-mesh vertex order, or None for
         methods that do not deform the scene.
     joints: (T, J, 3), vertices: (T, V, 3) float32 posed body, or None.
+    body_contacts: (T, V) bool, the method's body-contact labels (for contact precision/recall), or None.
     coord_frame: "world" or "camera": the frame of body, joints, vertices and scene_vertices.
     """
 
@@ -81,6 +83,7 @@ class MethodResult:
     joints: np.ndarray | None = None
     vertices: np.ndarray | None = None
     coord_frame: str = "world"
+    body_contacts: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -153,7 +156,7 @@ def write_results(out_root: str | os.PathLike, result: MethodResult, *, overwrit
     final = Path(out_root) / result.sequence
     with atomic_directory(final, overwrite) as tmp:
         save_npz(tmp / BODY_PARAMS_NPZ, body)
-        body_points = {k: optional[k] for k in ("joints", "vertices") if k in optional}
+        body_points = {k: optional[k] for k in ("joints", "vertices", "body_contacts") if k in optional}
         if body_points:
             save_npz(tmp / BODY_NPZ, body_points)
         if "scene_vertices" in optional:
@@ -226,7 +229,7 @@ def read_results(
     arrays: dict[str, np.ndarray] = {}
     if header["has_body_points"]:
         path = res_dir / BODY_NPZ
-        data = load_npz(path, (), ("joints", "vertices"))
+        data = load_npz(path, (), ("joints", "vertices", "body_contacts"))
         if not data:
             raise DatasetFormatError(path, "joints", "'joints' and/or 'vertices' arrays", "neither")
         arrays.update(check_arrays(data, _BODY_SPECS, str(path), dims, strict=True))

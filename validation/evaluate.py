@@ -1,0 +1,216 @@
+"""``mcd evaluate``: score method results against a dataset's ground truth.
+
+Pose metrics pool every frame of every sequence (mm). A method that does not
+deform the scene is scored against the rest mesh; ``undeformed`` gives the rest
+mesh's own deformation error, the floor every deforming method must beat.
+Without ground truth (real recordings) only non-collision and timings are
+reported, and ``needs_ground_truth`` lists what could not be scored.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mcd.body import BodyParams, load_body_model
+from mcd.io import MethodResult, Sequence, list_results, read_results
+from mcd.io.results import FAILED_FLAGS
+from validation import metrics
+
+#: Keys of each method's entry in the JSON report (issue 5 section 3).
+METRIC_KEYS = ("pje_mm", "v2v_mm", "pa_pje_mm", "pa_v2v_mm", "non_collision_pct", "deform_err_mm",
+               "deform_err_region_mm", "contact_precision", "contact_recall", "seconds_per_frame",
+               "frames", "failed_frames")
+GT_KEYS = ("pje_mm", "v2v_mm", "pa_pje_mm", "pa_v2v_mm", "deform_err_mm", "deform_err_region_mm",
+           "contact_precision", "contact_recall")
+
+
+def params_np_to_torch(body) -> BodyParams:
+    return BodyParams(*(torch.as_tensor(np.asarray(getattr(body, k)), dtype=torch.float32)
+                        for k in ("shape", "pose", "global_orient", "transl")))
+
+
+def posed_points(body, coord_frame: str, world_to_camera: np.ndarray, batch: int = 16):
+    """World-frame main joints (T, 20, 3) and vertices (T, V, 3) of T frames of body params."""
+    model = load_body_model(body.model, "full")
+    params = params_np_to_torch(body)
+    joints, vertices = [], []
+    with torch.no_grad():
+        for s in range(0, params.batch_size, batch):
+            out = model(params.index(slice(s, s + batch)))
+            joints.append(out.main_joints.numpy())
+            vertices.append(out.vertices.numpy())
+    J, V = np.concatenate(joints).astype(np.float64), np.concatenate(vertices).astype(np.float64)
+    if coord_frame == "camera":
+        cam_to_world = np.linalg.inv(world_to_camera)
+        R, t = cam_to_world[:3, :3], cam_to_world[:3, 3]
+        J, V = J @ R.T + t, V @ R.T + t
+    return J, V
+
+
+@dataclass
+class _Pool:
+    """Per-frame numbers of one method, pooled over sequences."""
+
+    pje: list = field(default_factory=list)
+    v2v: list = field(default_factory=list)
+    pa_pje: list = field(default_factory=list)
+    pa_v2v: list = field(default_factory=list)
+    non_collision: list = field(default_factory=list)
+    deform_sum: float = 0.0
+    deform_n: int = 0
+    region_sum: float = 0.0
+    region_n: int = 0
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    has_contacts: bool = False
+    seconds: float = 0.0
+    frames: int = 0
+    failed: int = 0
+    per_frame_pje: dict = field(default_factory=dict)
+
+    def summary(self, with_gt: bool) -> dict:
+        def mean(xs):
+            return float(np.mean(np.concatenate(xs))) if xs else None
+
+        out = {
+            "pje_mm": mean(self.pje), "v2v_mm": mean(self.v2v), "pa_pje_mm": mean(self.pa_pje),
+            "pa_v2v_mm": mean(self.pa_v2v), "non_collision_pct": mean(self.non_collision),
+            "deform_err_mm": self.deform_sum / self.deform_n if self.deform_n else None,
+            "deform_err_region_mm": self.region_sum / self.region_n if self.region_n else None,
+            "contact_precision": self.tp / (self.tp + self.fp) if self.has_contacts and self.tp + self.fp else None,
+            "contact_recall": self.tp / (self.tp + self.fn) if self.has_contacts and self.tp + self.fn else None,
+            "seconds_per_frame": self.seconds / self.frames if self.frames else None,
+            "frames": self.frames, "failed_frames": self.failed,
+            "per_frame_pje_mm": self.per_frame_pje,
+        }
+        if not with_gt:
+            for k in GT_KEYS:
+                out[k] = None
+        return out
+
+
+def _seconds(result: MethodResult) -> float:
+    return float(sum(sum(d.get("timings_s", {}).values()) for d in result.diagnostics))
+
+
+def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
+    """Add one sequence's scores of one method to ``pool``."""
+    T = len(seq.frames)
+    if result.body.pose.shape[0] != T:
+        raise ValueError(f"result {result.method}/{result.sequence}: {result.body.pose.shape[0]} frames, "
+                         f"the sequence has {T}")
+    J, V = posed_points(result.body, result.coord_frame, seq.camera.world_to_camera)
+    scene = seq.scene
+    pred_scene = result.scene_vertices
+    if pred_scene is not None and result.coord_frame == "camera":
+        c2w = np.linalg.inv(seq.camera.world_to_camera)
+        pred_scene = pred_scene.astype(np.float64) @ c2w[:3, :3].T + c2w[:3, 3]
+    T_scene = np.broadcast_to(scene.vertices, (T,) + scene.vertices.shape)
+    scored_scene = pred_scene if pred_scene is not None else T_scene
+    pool.non_collision.append(metrics.non_collision(V, scored_scene, scene.faces, part_ids=scene.part_ids)
+                              .per_frame_pct)
+    pool.seconds += _seconds(result)
+    pool.frames += T
+    pool.failed += sum(bool(FAILED_FLAGS & set(d.get("flags", []))) for d in result.diagnostics)
+    gt = seq.gt
+    if gt is None:
+        return
+    gJ, gV = posed_points(gt.body, "world", seq.camera.world_to_camera)
+    for name, fn, a, b in (("pje", metrics.pje, J, gJ), ("v2v", metrics.v2v, V, gV),
+                           ("pa_pje", metrics.pa_pje, J, gJ), ("pa_v2v", metrics.pa_v2v, V, gV)):
+        err = fn(a, b)
+        getattr(pool, name).append(err.per_frame_mm)
+        if name == "pje":
+            pool.per_frame_pje[seq.name] = [round(float(x), 2) for x in err.per_frame_mm]
+    deform = metrics.scene_deformation_error(scored_scene, gt.scene_vertices, scene.vertices)
+    pool.deform_sum += float(deform.per_vertex_mm.sum())
+    pool.deform_n += deform.per_vertex_mm.size
+    pool.region_sum += float(deform.per_vertex_mm[deform.region_mask].sum())
+    pool.region_n += deform.n_region
+    contacts = getattr(result, "body_contacts", None)
+    if contacts is not None:
+        c = metrics.contact_precision_recall(np.asarray(contacts, dtype=bool), np.asarray(gt.body_contact, dtype=bool))
+        pool.tp, pool.fp, pool.fn, pool.has_contacts = pool.tp + c.tp, pool.fp + c.fp, pool.fn + c.fn, True
+
+
+def _load_sequences(data: Path) -> list[Sequence]:
+    from mcd.io import read_dataset, read_sequence
+    from mcd.io.prox import is_prox_recording, read_prox_recording
+
+    if is_prox_recording(data):
+        return [read_prox_recording(data)]
+    if (data / "sequence.json").is_file():
+        return [read_sequence(data, load_frames="lazy")]
+    return [read_sequence(d, load_frames="lazy") for d in read_dataset(data)]
+
+
+def evaluate(data: Path, results_roots: list[Path]) -> dict:
+    """The evaluation report: ``{"methods": {NAME: {...}}, "undeformed": {...}}``."""
+    sequences = {s.name: s for s in _load_sequences(Path(data))}
+    with_gt = all(s.gt is not None for s in sequences.values())
+    pools: dict[str, _Pool] = {}
+    for root in results_roots:
+        dirs = list_results(root) if not (Path(root) / "result.json").is_file() else [Path(root)]
+        for d in dirs:
+            if d.name not in sequences:
+                raise ValueError(f"{d}: sequence {d.name!r} is not in the dataset {data}")
+            seq = sequences[d.name]
+            result = read_results(d, num_frames=len(seq.frames), num_scene_vertices=len(seq.scene.vertices))
+            score_sequence(seq, result, pools.setdefault(result.method, _Pool()))
+    report: dict = {"methods": {name: pool.summary(with_gt) for name, pool in pools.items()}}
+    if with_gt:
+        total, n, region, n_region = 0.0, 0, 0.0, 0
+        for seq in sequences.values():
+            rest = np.broadcast_to(seq.scene.vertices, seq.gt.scene_vertices.shape)
+            d = metrics.scene_deformation_error(rest, seq.gt.scene_vertices, seq.scene.vertices)
+            total, n = total + float(d.per_vertex_mm.sum()), n + d.per_vertex_mm.size
+            region, n_region = region + float(d.per_vertex_mm[d.region_mask].sum()), n_region + d.n_region
+        report["undeformed"] = {"deform_err_mm": total / n if n else None,
+                                "deform_err_region_mm": region / n_region if n_region else None}
+    else:
+        report["needs_ground_truth"] = list(GT_KEYS)
+    return report
+
+
+def format_table(report: dict) -> str:
+    """A plain-text table of the report, one row per method."""
+    cols = ("pje_mm", "pa_pje_mm", "v2v_mm", "pa_v2v_mm", "non_collision_pct", "deform_err_region_mm",
+            "contact_precision", "contact_recall", "seconds_per_frame", "failed_frames")
+    heads = ("PJE", "PA-PJE", "V2V", "PA-V2V", "non-coll%", "deform-reg", "c-prec", "c-rec", "s/frame", "failed")
+    lines = [f"{'method':<10}" + "".join(f"{h:>11}" for h in heads)]
+
+    def cell(v):
+        return f"{'-':>11}" if v is None else (f"{v:>11d}" if isinstance(v, int) else f"{v:>11.2f}")
+
+    for name, row in report["methods"].items():
+        lines.append(f"{name:<10}" + "".join(cell(row.get(c)) for c in cols))
+    if "undeformed" in report:
+        lines.append(f"{'(rest)':<10}" + "".join(cell(report["undeformed"].get(c)) for c in cols))
+    if "needs_ground_truth" in report:
+        lines.append("no ground truth: " + ", ".join(report["needs_ground_truth"]) + " need it")
+    return "\n".join(lines)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="score results against ground truth")
+    p.add_argument("data", type=Path, help="dataset folder, sequence folder or PROX-style recording")
+    p.add_argument("results", type=Path, nargs="+", help="results folders written by mcd fit")
+    p.add_argument("--json", type=Path, help="write the report as JSON here")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mcd.io._files import write_json
+
+    report = evaluate(args.data, args.results)
+    print(format_table(report))
+    if args.json:
+        write_json(args.json, report)
+        print(f"[mcd evaluate] wrote {args.json}")
+    return 0

@@ -1,0 +1,79 @@
+"""``mcd fit``: run a method on a dataset, a sequence folder or a PROX-style recording."""
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+
+from tqdm import tqdm
+
+from mcd.config import config_from_dict, config_to_dict, load_config_file
+from mcd.io import Sequence, package_versions, results_complete, write_results
+from mcd.io._files import write_json
+from mcd.pipeline import METHODS, FitConfig, fit_sequence
+
+
+def iter_sequence_dirs(data: Path) -> list[Path]:
+    """The sequence folders (or the one PROX recording) under ``data``."""
+    from mcd.io import read_dataset
+    from mcd.io.prox import is_prox_recording
+
+    if is_prox_recording(data) or (data / "sequence.json").is_file():
+        return [data]
+    return read_dataset(data)
+
+
+def load_sequence(path: Path) -> Sequence:
+    from mcd.io import read_sequence
+    from mcd.io.prox import is_prox_recording, read_prox_recording
+
+    if is_prox_recording(path):
+        return read_prox_recording(path)
+    return read_sequence(path, load_frames="lazy")
+
+
+def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bool = True) -> list[dict]:
+    """Fit every sequence not already done; a failing sequence is recorded and skipped."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "run.json", {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed,
+                                  "package_versions": package_versions(), "data": str(data)})
+    failures = []
+    dirs = iter_sequence_dirs(data)
+    for seq_dir in tqdm(dirs, desc=f"mcd fit {method}", disable=not progress, file=sys.stderr):
+        if results_complete(out / seq_dir.name):
+            continue
+        try:
+            result = fit_sequence(load_sequence(seq_dir), method, cfg)
+            write_results(out, result, overwrite=True)
+        except Exception as exc:  # noqa: BLE001 - one bad sequence must not stop the run
+            failures.append({"sequence": seq_dir.name, "error": f"{type(exc).__name__}: {exc}",
+                             "traceback": traceback.format_exc(limit=8)})
+            print(f"[mcd fit] {seq_dir.name}: FAILED ({type(exc).__name__}: {exc})", file=sys.stderr)
+    write_json(out / "failures.json", failures)
+    return failures
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fit", help="run a method on a dataset or a PROX-style recording")
+    p.add_argument("data", type=Path, help="dataset folder, sequence folder or PROX-style recording folder")
+    p.add_argument("--method", required=True, choices=sorted(METHODS))
+    p.add_argument("--out", type=Path, required=True, help="results folder")
+    p.add_argument("--config", type=Path, help="YAML/JSON overrides of the FitConfig")
+    p.add_argument("--seed", type=int, help="overrides config.seed")
+    p.set_defaults(func=run)
+
+
+def build_config(config_file: Path | None, seed: int | None) -> FitConfig:
+    data = load_config_file(config_file) if config_file else {}
+    if seed is not None:
+        data["seed"] = seed
+    return config_from_dict(FitConfig, data)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = build_config(args.config, args.seed)
+    failures = fit_dataset(args.data, args.method, args.out, cfg)
+    print(f"[mcd fit] results in {args.out}" + (f"; {len(failures)} sequence(s) failed, see "
+                                                  f"{args.out / 'failures.json'}" if failures else ""))
+    return 1 if failures else 0
