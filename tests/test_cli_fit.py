@@ -33,7 +33,7 @@ def test_fit_and_evaluate_smplifyx_end_to_end(dataset, tmp_path):
     assert all(np.isfinite(row[k]) for k in ("pje_mm", "v2v_mm", "pa_pje_mm", "pa_v2v_mm"))
     assert row["pa_pje_mm"] <= row["pje_mm"]
     assert 0.0 <= row["non_collision_pct"] <= 100.0
-    assert report["undeformed"]["deform_err_mm"] == 0.0
+    assert report["undeformed"]["deform_err_mm"] < 1e-3  # GT scene stored as float32
 
 
 def test_fit_rejects_an_unknown_config_key(dataset, tmp_path):
