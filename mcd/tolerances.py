@@ -27,3 +27,19 @@ ARAP_ENERGY_RTOL = 1e-5
 RAYCAST_BODY_LAYER_TOL = 1e-2
 #: Body-surface crossings of one ray closer than this (m) are one crossing (a ray through a shared edge).
 RAYCAST_DUPLICATE_HIT_TOL = 1e-4
+
+# --- synthetic ground truth (synth.physics)
+#: Body and scene vertices closer than this (m) are labelled in contact (issue 3: 1 cm).
+CONTACT_DISTANCE = 0.01
+#: A settled frame's summed contact normal force must match the body weight within this fraction.
+SIM_FORCE_RATIO_TOL = 0.05
+#: A settled frame's fastest flex vertex and the body move slower than this (m/s).
+SIM_MAX_SPEED = 0.01
+#: The body penetrates the deformed scene by at most this (m) at the 99th percentile of penetrating vertices.
+SIM_PENETRATION_P99 = 0.01
+#: Mean distance (m) allowed between the skin (gluteus, thighs, back, soles) and the collision proxy.
+PROXY_MEAN_DISTANCE = 0.01
+
+# --- synthetic scenes (synth.scenes, synth.physics.mjcf)
+#: At rest, the flex surface read from MuJoCo matches the rest scene mesh within this (m).
+SCENE_REST_MATCH = 1e-6

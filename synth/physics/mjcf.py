@@ -1,0 +1,426 @@
+"""MJCF (MuJoCo XML) of a built scene: static rigid geoms plus one 3D flex per soft part.
+
+Design (DESIGN.md section 8): flex elasticity is integrated by the ``discrete`` integrator
+with the CG or Newton solver (``implicit``/``implicitfast`` raise an error in MuJoCo 4).
+Each soft part is a ``flexcomp type="direct"`` whose points are the part's tet nodes in
+their fixed order, inside a static body carrying the part's pose, so flex vertex i is tet
+node i and :func:`soft_surface_positions` reads the deformed scene in rest-mesh order.
+
+Degrees of freedom (``MjcfOptions.dof``):
+
+* ``"trilinear"`` / ``"quadratic"`` (default trilinear): the flex vertices (the full-resolution
+  surface, which is what collides and what the scene mesh reads) are interpolated from a
+  background grid of nodes about ``node_spacing`` apart (cells of ``order * node_spacing``);
+  an indentation is resolved at the node spacing, and the cost depends mostly on the number
+  of nodes and flex vertices, not on the number of tetrahedra.
+* ``"full"``: three dofs per tet node: exact locality but the cost grows with the mesh and
+  light vertices make contacts soft; only practical for coarse meshes.
+
+Collision filtering (contype / conaffinity bits): scene rigid geoms and flexes collide only
+with the body. Geoms of the body must use ``contype=BODY_CONTYPE`` and
+``conaffinity=BODY_CONAFFINITY`` (then body parts do not collide with each other).
+
+Hook for the body: ``scene_to_mjcf(build, options, body_xml=..., body_assets=..., extra=...)``
+inserts the body's bodies into ``<worldbody>``, its meshes into ``<asset>`` and any other
+top-level sections (``equality``, ``contact``, ``actuator``, ``sensor``...) from ``extra``.
+"""
+from __future__ import annotations
+
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from typing import Mapping, NamedTuple
+
+import mujoco
+import numpy as np
+
+from synth.scenes.build import SceneBuild, SoftPart
+
+__all__ = [
+    "BODY_CONTYPE",
+    "BODY_CONAFFINITY",
+    "MjcfOptions",
+    "scene_to_mjcf",
+    "CompiledScene",
+    "compile_scene",
+    "soft_surface_positions",
+    "soft_max_speed",
+    "warning_counts",
+    "flex_id",
+    "part_cellcount",
+    "IndentationProbe",
+    "indentation_probe",
+]
+
+#: Collision bits. Scene geoms and flexes: contype = their own bit, conaffinity = BODY bit.
+SCENE_RIGID_BIT, SCENE_SOFT_BIT, BODY_BIT = 1, 2, 4
+#: contype / conaffinity for every geom of the body (collides with scene rigid and soft parts).
+BODY_CONTYPE = BODY_BIT
+BODY_CONAFFINITY = SCENE_RIGID_BIT | SCENE_SOFT_BIT
+
+_DOFS = ("full", "trilinear", "quadratic")
+_SOLVERS = ("CG", "Newton")
+_SECTIONS = ("compiler", "option", "size", "default", "asset", "worldbody", "deformable", "contact",
+             "equality", "tendon", "actuator", "sensor", "keyframe", "visual", "statistic", "custom", "extension")
+
+
+@dataclass(frozen=True)
+class MjcfOptions:
+    """Simulation settings of the scene model.
+
+    timestep: s, 1-4 ms suits the discrete integrator (4 ms settles a block on a cushion as
+    well as 2 ms in half the steps). solver: "CG" or "Newton".
+    tolerance, iterations: constraint solver. dof: "trilinear", "quadratic" or "full".
+    node_spacing: distance (m) between background-grid nodes of interpolated dofs (a cell
+    spans ``order`` node spacings); ignored for "full". contact_solref, contact_solimp,
+    friction: flex contacts (MuJoCo silently raises a solref time constant below two
+    timesteps, so it must be >= 2 * timestep).
+    flex_radius: collision thickness of flex elements (m). activelayers: tet layers below
+    the flex surface that collide. gravity: (3,) m/s^2. memory: MuJoCo arena size (e.g.
+    "256M"); None lets MuJoCo size it (raise it if mjWARN_CNSTRFULL / CONTACTFULL appear).
+    """
+
+    timestep: float = 0.004
+    solver: str = "CG"
+    tolerance: float = 1e-6
+    iterations: int = 100
+    dof: str = "trilinear"
+    node_spacing: float = 0.1
+    contact_solref: tuple[float, float] = (0.008, 1.0)
+    contact_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    friction: float = 0.8
+    flex_radius: float = 0.001
+    activelayers: int = 2
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    memory: str | None = None
+
+    def __post_init__(self):
+        if not 1e-4 <= self.timestep <= 0.01:
+            raise ValueError(f"MjcfOptions.timestep: expected a value in [1e-4, 1e-2] s, got {self.timestep!r}")
+        if not self.contact_solref[0] >= 2 * self.timestep:
+            raise ValueError(f"MjcfOptions.contact_solref: time constant {self.contact_solref[0]} s must be >= "
+                             f"2 * timestep = {2 * self.timestep} s")
+        if self.solver not in _SOLVERS:
+            raise ValueError(f"MjcfOptions.solver: expected one of {_SOLVERS} (flex needs CG or Newton), "
+                             f"got {self.solver!r}")
+        if self.dof not in _DOFS:
+            raise ValueError(f"MjcfOptions.dof: expected one of {_DOFS}, got {self.dof!r}")
+        if not self.tolerance > 0:
+            raise ValueError(f"MjcfOptions.tolerance: expected > 0, got {self.tolerance!r}")
+        if not (isinstance(self.iterations, int) and self.iterations >= 1):
+            raise ValueError(f"MjcfOptions.iterations: expected an integer >= 1, got {self.iterations!r}")
+        if not self.node_spacing > 0:
+            raise ValueError(f"MjcfOptions.node_spacing: expected > 0 m, got {self.node_spacing!r}")
+        if not self.flex_radius >= 0:
+            raise ValueError(f"MjcfOptions.flex_radius: expected >= 0 m, got {self.flex_radius!r}")
+        if not (isinstance(self.activelayers, int) and self.activelayers >= 1):
+            raise ValueError(f"MjcfOptions.activelayers: expected an integer >= 1, got {self.activelayers!r}")
+
+    @property
+    def order(self) -> int:
+        """Interpolation order: 1 trilinear, 2 quadratic, 0 full."""
+        return {"full": 0, "trilinear": 1, "quadratic": 2}[self.dof]
+
+
+def _fmt(values, precision: int = 10) -> str:
+    return " ".join(f"{v:.{precision}g}" for v in np.asarray(values, dtype=np.float64).ravel())
+
+
+def _ints(values) -> str:
+    return " ".join(str(int(v)) for v in np.asarray(values).ravel())
+
+
+def flex_id(model: mujoco.MjModel, part: SoftPart) -> int:
+    """Index of a soft part's flex in ``model`` (raises KeyError when absent)."""
+    fid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, part.name)
+    if fid < 0:
+        raise KeyError(f"model has no flex named {part.name!r}; was it built from this scene?")
+    return fid
+
+
+def part_cellcount(part: SoftPart, options: MjcfOptions) -> tuple[int, int, int]:
+    """Background-grid cells per local axis of an interpolated flex (at least 1 each)."""
+    extent = part.tet.nodes.max(axis=0) - part.tet.nodes.min(axis=0)
+    n = np.maximum(np.rint(extent / (options.node_spacing * max(options.order, 1))).astype(int), 1)
+    return int(n[0]), int(n[1]), int(n[2])
+
+
+def _pin_gridranges(part: SoftPart, n_nodes: tuple[int, int, int]) -> list[str]:
+    hi = [n - 1 for n in n_nodes]
+    ranges = []
+    for face in part.pinned_faces:
+        axis, side = {"x": 0, "y": 1, "z": 2}[face[1]], face[0] == "+"
+        lo_r, hi_r = [0, 0, 0], list(hi)
+        lo_r[axis] = hi_r[axis] = hi[axis] if side else 0
+        ranges.append(_ints(lo_r + hi_r))
+    return ranges
+
+
+def _flex_xml(parent: ET.Element, part: SoftPart, o: MjcfOptions) -> None:
+    body = ET.SubElement(parent, "body", name=f"{part.name}_frame", pos=_fmt(part.pose.translation),
+                         quat=_fmt(part.pose.quat))
+    m = part.material
+    attrs = dict(name=part.name, type="direct", dim="3", dof=o.dof, point=_fmt(part.tet.nodes),
+                 element=_ints(part.tet.tets), radius=_fmt([o.flex_radius]), mass=_fmt([part.mass]),
+                 rgba="0.75 0.55 0.45 1")
+    if o.order:
+        cells = part_cellcount(part, o)
+        attrs["cellcount"] = _ints(cells)
+    flex = ET.SubElement(body, "flexcomp", **attrs)
+    ET.SubElement(flex, "elasticity", young=_fmt([m.young]), poisson=_fmt([m.poisson]), damping=_fmt([m.damping]))
+    ET.SubElement(flex, "contact", contype=str(SCENE_SOFT_BIT), conaffinity=str(BODY_BIT), selfcollide="none",
+                  condim="3", friction=_fmt([o.friction]), solref=_fmt(o.contact_solref),
+                  solimp=_fmt(o.contact_solimp), activelayers=str(o.activelayers))
+    if o.order:
+        for r in _pin_gridranges(part, tuple(o.order * c + 1 for c in cells)):
+            ET.SubElement(flex, "pin", gridrange=r)
+    elif len(part.pinned_nodes):
+        ET.SubElement(flex, "pin", id=_ints(part.pinned_nodes))
+
+
+def _parse_fragment(text: str, where: str) -> list[ET.Element]:
+    if not text.strip():
+        return []
+    try:
+        return list(ET.fromstring(f"<fragment>{text}</fragment>"))
+    except ET.ParseError as err:
+        raise ValueError(f"{where}: expected well-formed MJCF XML elements, got a parse error: {err}") from None
+
+
+def scene_to_mjcf(build: SceneBuild, options: MjcfOptions | None = None, body_xml: str = "",
+                  body_assets: str = "", extra: Mapping[str, str] | None = None) -> str:
+    """MJCF XML string of the scene, ready for ``mujoco.MjModel.from_xml_string``.
+
+    body_xml: elements appended to ``<worldbody>`` (the person's bodies; geoms should use
+    BODY_CONTYPE / BODY_CONAFFINITY). body_assets: elements appended to ``<asset>``.
+    extra: {section: xml} appended to other top-level sections, e.g. {"equality": "<weld .../>"}.
+    Scene names are reserved: soft parts are flexes named ``part.name`` (bodies
+    ``<part.name>_frame`` and ``<part.name>_<i>``), rigid geoms are named ``part.name``.
+    """
+    if not isinstance(build, SceneBuild):
+        raise TypeError(f"build: expected a SceneBuild, got {type(build).__name__}")
+    o = options or MjcfOptions()
+    if not isinstance(o, MjcfOptions):
+        raise TypeError(f"options: expected MjcfOptions, got {type(o).__name__}")
+    extra = dict(extra or {})
+    bad = set(extra) - set(_SECTIONS)
+    if bad:
+        raise ValueError(f"extra: unknown MJCF sections {sorted(bad)}; expected among {_SECTIONS}")
+
+    root = ET.Element("mujoco", model=f"scene_{build.furniture_type}")
+    ET.SubElement(root, "option", timestep=_fmt([o.timestep]), integrator="discrete", solver=o.solver,
+                  tolerance=_fmt([o.tolerance]), iterations=str(o.iterations), gravity=_fmt(o.gravity),
+                  cone="pyramidal")
+    if o.memory is not None:
+        ET.SubElement(root, "size", memory=o.memory)
+    world = ET.SubElement(root, "worldbody")
+    ET.SubElement(world, "light", pos="0 0 4", dir="0 0 -1", directional="true")
+    for part in build.rigid_parts:
+        common = dict(name=part.name, pos=_fmt(part.pose.translation), quat=_fmt(part.pose.quat),
+                      contype=str(SCENE_RIGID_BIT), conaffinity=str(BODY_BIT), friction=_fmt([o.friction, 0.005, 1e-4]),
+                      rgba="0.6 0.6 0.62 1")
+        if part.shape == "box":
+            ET.SubElement(world, "geom", type="box", size=_fmt(part.size / 2), **common)
+        else:
+            # Cylinder geoms are centred; the part's local origin is its bottom cap.
+            r, _, h = part.size
+            common["pos"] = _fmt(part.pose.apply(np.array([0.0, 0.0, h / 2])))
+            ET.SubElement(world, "geom", type="cylinder", size=_fmt([r, h / 2]), **common)
+    for part in build.soft_parts:
+        _flex_xml(world, part, o)
+
+    fragments = [("asset", body_assets, "body_assets"), ("worldbody", body_xml, "body_xml")]
+    fragments += [(name, text, f"extra[{name!r}]") for name, text in extra.items()]
+    for section, text, where in fragments:
+        elements = _parse_fragment(text, where)
+        if not elements:
+            continue
+        target = root.find(section)
+        if target is None:
+            target = ET.Element(section)
+            if section in ("compiler", "default"):
+                root.insert(0, target)  # they must precede the elements that use them
+            else:
+                root.append(target)
+        target.extend(elements)
+    return ET.tostring(root, encoding="unicode")
+
+
+class CompiledScene(NamedTuple):
+    """A compiled model and its data (unpacks as ``model, data = compile_scene(xml)``)."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+
+
+def compile_scene(xml: str) -> CompiledScene:
+    """Compile an MJCF string; the data is at the initial state after ``mj_forward``.
+
+    Raises ValueError with MuJoCo's message if the XML does not compile.
+    """
+    try:
+        model = mujoco.MjModel.from_xml_string(xml)
+    except ValueError as err:
+        raise ValueError(f"MJCF does not compile: {err}") from None
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return CompiledScene(model, data)
+
+
+def warning_counts(data: mujoco.MjData) -> dict[str, int]:
+    """MuJoCo warning counters by name (e.g. {"mjWARN_BADQACC": 0, ...}); all zero when healthy."""
+    return {mujoco.mjtWarning(i).name: int(data.warning[i].number) for i in range(len(data.warning))}
+
+
+def soft_surface_positions(model: mujoco.MjModel, data: mujoco.MjData, build: SceneBuild) -> np.ndarray:
+    """(N, 3) scene vertices with every soft part replaced by its current flex surface.
+
+    Rigid parts keep their rest positions. Reads ``data.flexvert_xpos``, which MuJoCo updates
+    in ``mj_forward`` / ``mj_step`` (call ``mj_forward`` after setting a state by hand).
+    Raises ValueError on a model that does not match ``build`` or on non-finite positions.
+    """
+    vertices = build.mesh.vertices.copy()
+    for part in build.soft_parts:
+        fid = flex_id(model, part)
+        if model.flex_vertnum[fid] != len(part.tet.nodes):
+            raise ValueError(f"flex {part.name!r} has {model.flex_vertnum[fid]} vertices, expected "
+                             f"{len(part.tet.nodes)}: the model was not built from this scene")
+        x = data.flexvert_xpos[model.flex_vertadr[fid] + part.tet.surface_nodes]
+        if not np.isfinite(x).all():
+            raise ValueError(f"flex {part.name!r}: non-finite vertex positions (the simulation diverged)")
+        vertices[part.vertex_index] = x
+    return vertices
+
+
+def soft_max_speed(model: mujoco.MjModel, data: mujoco.MjData, build: SceneBuild) -> float:
+    """Fastest degree-of-freedom point of the scene's flexes (m/s).
+
+    These are the flex vertices for "full" dofs and the background-grid nodes with mass for
+    interpolated dofs; trilinear weights are non-negative, so no flex vertex moves faster.
+    Uses ``data.cvel`` (valid after ``mj_forward`` / ``mj_step``).
+    """
+    speed = 0.0
+    for part in build.soft_parts:
+        fid = flex_id(model, part)
+        if model.flex_interp[fid]:
+            bodies = model.flex_nodebodyid[model.flex_nodeadr[fid]:model.flex_nodeadr[fid] + model.flex_nodenum[fid]]
+        else:
+            bodies = model.flex_vertbodyid[model.flex_vertadr[fid]:model.flex_vertadr[fid] + model.flex_vertnum[fid]]
+        # Massless nodes lie in empty background cells and move no vertex: skip them.
+        bodies = np.unique(bodies)
+        bodies = bodies[model.body_mass[bodies] > 0]
+        # Slide-jointed bodies do not rotate: the translational part of cvel is their velocity.
+        v = data.cvel[bodies, 3:]
+        if not np.isfinite(v).all():
+            raise ValueError(f"flex {part.name!r}: non-finite velocities (the simulation diverged)")
+        if len(v):
+            speed = max(speed, float(np.linalg.norm(v, axis=1).max()))
+    return speed
+
+
+# ----------------------------------------------------------------------------- probing
+@dataclass
+class IndentationProbe:
+    """Result of dropping a rigid block on a support surface and letting it settle.
+
+    sink: deepest rest-to-current drop of the support's vertices (m). block_drop: how far the
+    block's bottom went below the rest surface (m). support_force: vertical component of the
+    net contact force on the block at the end (N); weight: m g (N). penetration_max /
+    penetration_p99: depth of the deformed soft vertices inside the block (m; over vertices
+    that are inside, 0 if none). settled: block speed stayed below ``speed_tol`` for the
+    final 0.1 s. steps, wall_time (s), cpu_time (s, this process; robust to a loaded machine),
+    steps_per_second (by wall time). warnings: MuJoCo warning counters.
+    n_dof: model.nv. n_contacts: contacts at the end.
+    """
+
+    sink: float
+    block_drop: float
+    support_force: float
+    weight: float
+    penetration_max: float
+    penetration_p99: float
+    settled: bool
+    steps: int
+    wall_time: float
+    cpu_time: float
+    steps_per_second: float
+    warnings: dict[str, int] = field(default_factory=dict)
+    n_dof: int = 0
+    n_contacts: int = 0
+
+
+def _block_xml(centre, size, mass: float) -> str:
+    half = np.asarray(size, float) / 2
+    pos = np.asarray(centre, float) + (0.0, 0.0, half[2] + 0.002)
+    # A vertical slide joint only: a free block would roll or slide off domes (DESIGN.md 8).
+    return (f'<body name="probe_block" pos="{_fmt(pos)}"><joint name="probe_block" type="slide" axis="0 0 1"/>'
+            f'<geom name="probe_block" type="box" size="{_fmt(half)}" mass="{mass:.10g}" '
+            f'contype="{BODY_CONTYPE}" conaffinity="{BODY_CONAFFINITY}" rgba="0.2 0.3 0.8 1"/></body>')
+
+
+def _net_contact_force(model: mujoco.MjModel, data: mujoco.MjData, geom: int) -> np.ndarray:
+    """(3,) world-frame sum of the contact forces acting on ``geom``."""
+    total, f6 = np.zeros(3), np.zeros(6)
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if geom not in (c.geom1, c.geom2):
+            continue
+        mujoco.mj_contactForce(model, data, i, f6)
+        # The contact frame's first row is the normal, pointing from geom1 to geom2.
+        f = c.frame.reshape(3, 3).T @ f6[:3]
+        total += f if c.geom2 == geom else -f
+    return total
+
+
+def indentation_probe(build: SceneBuild, options: MjcfOptions | None = None, support: str = "seat",
+                      mass: float = 70.0, block_size=(0.34, 0.34, 0.1), duration: float = 1.5,
+                      speed_tol: float = 0.01) -> IndentationProbe:
+    """Drop a rigid block of ``mass`` (kg) onto ``build.supports[support]`` and simulate.
+
+    The block slides along z only (no tipping, no sliding off). A 70 kg block of 0.34 x 0.34 m
+    (about 6 kPa, an adult's mean seated pressure) is the default. Runs ``duration`` seconds,
+    stopping early once the block has been still for 0.1 s (``speed_tol`` <= 0 never stops
+    early). Raises ValueError if the simulation produces non-finite values.
+    """
+    if support not in build.supports:
+        raise ValueError(f"support: expected one of {sorted(build.supports)}, got {support!r}")
+    if not mass > 0:
+        raise ValueError(f"mass: expected > 0 kg, got {mass!r}")
+    o = options or MjcfOptions()
+    s = build.supports[support]
+    half = np.asarray(block_size, float) / 2
+    model, data = compile_scene(scene_to_mjcf(build, o, body_xml=_block_xml(s.centre, block_size, mass)))
+    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "probe_block")
+    gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "probe_block")
+    n_max = int(round(duration / o.timestep))
+    n_still_needed = int(round(0.1 / o.timestep))
+    still, steps = 0, 0
+    t0, c0 = time.perf_counter(), time.process_time()
+    while steps < n_max and still < n_still_needed:
+        mujoco.mj_step(model, data)
+        steps += 1
+        still = still + 1 if np.linalg.norm(data.cvel[bid, 3:]) < speed_tol else 0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        raise ValueError("indentation_probe: the simulation diverged (non-finite state)")
+    verts = soft_surface_positions(model, data, build)
+    soft = np.flatnonzero(build.mesh.deformable)
+    local = (verts[soft] - data.xpos[bid]) @ data.xmat[bid].reshape(3, 3)
+    depth = np.min(half - np.abs(local), axis=1)
+    depth = depth[depth > 0]
+    return IndentationProbe(
+        sink=float(np.max(build.mesh.vertices[s.vertex_index, 2] - verts[s.vertex_index, 2])),
+        block_drop=float(s.height - (data.xpos[bid, 2] - half[2])),
+        support_force=float(_net_contact_force(model, data, gid)[2]),
+        weight=float(mass * -o.gravity[2]),
+        penetration_max=float(depth.max()) if len(depth) else 0.0,
+        penetration_p99=float(np.percentile(depth, 99)) if len(depth) else 0.0,
+        settled=still >= n_still_needed,
+        steps=steps,
+        wall_time=wall,
+        cpu_time=cpu,
+        steps_per_second=steps / max(wall, 1e-12),
+        warnings=warning_counts(data),
+        n_dof=int(model.nv),
+        n_contacts=int(data.ncon),
+    )
