@@ -14,11 +14,21 @@ from typing import Callable
 import numpy as np
 import torch
 
+from mcd.baselines import BaselineResult, PosaConfig, ProxConfig, run_posa, run_prox
 from mcd.body import BodyModel, BodyParams, load_body_model
+from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
 from mcd.config import config_to_dict
 from mcd.io import BodyParamsNP, MethodResult, SceneMesh, Sequence, package_versions
+from mcd.contacts import (
+    ESTIMATORS,
+    GeometricContactConfig,
+    NoisyOracleConfig,
+    contact_labels,
+    make_contact_estimator,
+)
 from mcd.stages.config import Stage1Config
 from mcd.stages.stage1 import Stage1Result, fit_stage1
+from mcd.stages.stage2 import Stage2Config, Stage2Result, run_stage2
 
 
 @dataclass(frozen=True)
@@ -34,11 +44,28 @@ class BodyConfig:
 
 
 @dataclass(frozen=True)
+class ContactsConfig:
+    """The body-centric contact estimator: ``kind`` one of ``mcd.contacts.ESTIMATORS``."""
+
+    kind: str = "default"
+    geometric: GeometricContactConfig = field(default_factory=GeometricContactConfig)
+    noisy: NoisyOracleConfig = field(default_factory=NoisyOracleConfig)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ESTIMATORS:
+            raise ValueError(f"ContactsConfig.kind: expected one of {ESTIMATORS}, got {self.kind!r}")
+
+
+@dataclass(frozen=True)
 class FitConfig:
     """Everything a method run depends on; stored with every result."""
 
     body: BodyConfig = field(default_factory=BodyConfig)
     stage1: Stage1Config = field(default_factory=Stage1Config)
+    contacts: ContactsConfig = field(default_factory=ContactsConfig)
+    stage2: Stage2Config = field(default_factory=Stage2Config)
+    prox: ProxConfig = field(default_factory=ProxConfig)
+    posa: PosaConfig = field(default_factory=PosaConfig)
     seed: int = 0
 
 
@@ -76,6 +103,9 @@ def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
     masks = np.stack([np.asarray(f.person_mask, dtype=bool) for f in seq.frames])
     body_model = load_body_model(cfg.body.kind, "full", model_path=cfg.body.model_path)
     gt_contacts = None if seq.gt is None else np.asarray(seq.gt.body_contact, dtype=bool)
+    if gt_contacts is not None and gt_contacts.shape[1] != body_model.num_vertices:
+        gt_contacts = transfer_vertex_labels(
+            gt_contacts, model_for_vertex_count(seq.gt.body.model, gt_contacts.shape[1]), body_model)
     return FitInputs(
         sequence=seq, keypoints=seq.keypoints_array(), K=np.asarray(cam.K, np.float64),
         dist=np.asarray(cam.dist, np.float64), image_size=(int(cam.width), int(cam.height)),
@@ -113,14 +143,89 @@ def _stage1_output(s1: Stage1Result) -> MethodOutput:
     )
 
 
+def estimate_contacts(inputs: FitInputs, cfg: FitConfig, params: BodyParams) -> np.ndarray:
+    """(T, V) contact probabilities of the posed bodies, from the configured estimator."""
+    c = cfg.contacts
+    config = {"default": c.geometric, "oracle": None, "noisy_oracle": c.noisy}[c.kind]
+    estimator = make_contact_estimator(c.kind, inputs.body_model, gt_contacts=inputs.gt_body_contacts,
+                                       config=config)
+    with torch.no_grad():
+        body = inputs.body_model(params)
+    return estimator.estimate(body, inputs.gravity_cam).detach().cpu().numpy()
+
+
 def run_smplifyx(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     """SMPLify-X style baseline: Stage 1 alone."""
-    return _stage1_output(_stage1(inputs, cfg))
+    s1 = _stage1(inputs, cfg)
+    out = _stage1_output(s1)
+    out.body_contacts = contact_labels(estimate_contacts(inputs, cfg, s1.params))
+    return out
 
 
-#: name -> method function; later stages register theirs below.
+def _stage2(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result, probs: np.ndarray) -> Stage2Result:
+    return run_stage2(s1.params, inputs.keypoints, inputs.person_masks, probs, inputs.scene_cam, inputs.K,
+                      inputs.dist, inputs.body_model, cfg.stage2)
+
+
+def _stage2_output(s1: Stage1Result, s2: Stage2Result, probs: np.ndarray) -> MethodOutput:
+    out = _stage1_output(s1)
+    out.params = s2.params
+    for t in range(len(out.flags)):
+        if s2.fallback[t]:
+            out.flags[t].append(f"stage2_fallback:{s2.flags[t]}")
+        out.losses[t].update({f"stage2_{k}": float(v[t]) for k, v in s2.losses.items()})
+    out.stage_seconds["stage2"] = float(s2.timings.total)
+    out.body_contacts = contact_labels(probs)
+    return out
+
+
+def run_mcd_s1s2(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
+    """MoCapDeform Stages 1 + 2: raycast scene contacts fix the global pose."""
+    s1 = _stage1(inputs, cfg)
+    start = time.perf_counter()
+    probs = estimate_contacts(inputs, cfg, s1.params)
+    out = _stage2_output(s1, _stage2(inputs, cfg, s1, probs), probs)
+    out.stage_seconds["contacts"] = time.perf_counter() - start - out.stage_seconds["stage2"]
+    return out
+
+
+def _baseline_output(s1: Stage1Result, res: BaselineResult, name: str) -> MethodOutput:
+    out = _stage1_output(s1)
+    out.params = res.params
+    for t in range(len(out.flags)):
+        out.flags[t].extend(f"{name}_{f}" for f in res.flags[t])
+        out.losses[t].update({f"{name}_{k}": float(v[t]) for k, v in res.losses.items()})
+    out.stage_seconds[name] = float(res.timings.total)
+    return out
+
+
+def run_prox_method(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
+    """PROX-style baseline: Stage 1, then a static-scene penetration term and fixed-part contacts."""
+    s1 = _stage1(inputs, cfg)
+    res = run_prox(s1.params, inputs.keypoints, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
+                   cfg.prox)
+    out = _baseline_output(s1, res, "prox")
+    out.body_contacts = contact_labels(estimate_contacts(inputs, cfg, res.params))
+    return out
+
+
+def run_posa_method(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
+    """POSA-style baseline: as PROX, with contacts from the body-centric estimator."""
+    s1 = _stage1(inputs, cfg)
+    probs = estimate_contacts(inputs, cfg, s1.params)
+    res = run_posa(s1.params, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist,
+                   inputs.body_model, cfg.posa)
+    out = _baseline_output(s1, res, "posa")
+    out.body_contacts = contact_labels(probs)
+    return out
+
+
+#: name -> method function.
 METHODS: dict[str, Callable[[FitInputs, FitConfig], MethodOutput]] = {
     "smplifyx": run_smplifyx,
+    "mcd_s1s2": run_mcd_s1s2,
+    "prox": run_prox_method,
+    "posa": run_posa_method,
 }
 
 

@@ -14,10 +14,10 @@ from mcd.io import BodyParamsNP, CameraInfo, FrameInputs, GroundTruth, SceneMesh
 from validation.demo_body import seated_params
 
 
-def box_scene() -> SceneMesh:
+def box_scene(seat_height: float = 0.45) -> SceneMesh:
     """A floor slab (rigid) and a soft seat box, each closed, world frame (z up)."""
     parts = [(trimesh.creation.box((4.0, 4.0, 0.1)), (0, 0, -0.05), "floor", False),
-             (trimesh.creation.box((0.6, 0.6, 0.45)), (0, 0.05, 0.225), "seat", True)]
+             (trimesh.creation.box((0.6, 0.6, seat_height)), (0, 0.1, seat_height / 2), "seat", True)]
     verts, faces, labels, deform, part_ids = [], [], [], [], []
     for i, (mesh, centre, _, soft) in enumerate(parts):
         mesh = mesh.subdivide().subdivide()
@@ -48,8 +48,13 @@ def seated_sequence(T: int = 3, width: int = 320, height: int = 240, name: str =
     model = load_body_model("anny", "full")
     p = seated_params(model)
     p = p.index([0] * T)
-    p.transl[:] = torch.tensor([0.0, 0.0, 0.97])
     p.pose[:, model.pose_index(["spine03"])[0], 0] = torch.linspace(0.0, 0.1, T)
+    with torch.no_grad():
+        z = model(p).vertices[0, :, 2]
+    # Soles on the floor, buttocks on the seat: the body rests on the scene.
+    sole_z = float(z[torch.as_tensor(model.part_mask("sole_left", "sole_right"))].min())
+    seat_z = float(z[torch.as_tensor(model.part_mask("gluteus"))].min()) - sole_z
+    p.transl[:] = torch.tensor([0.0, 0.0, -sole_z])
     with torch.no_grad():
         out = model(p)
     K = intrinsics_from_fov(width, height, 60.0)
@@ -61,7 +66,7 @@ def seated_sequence(T: int = 3, width: int = 320, height: int = 240, name: str =
                           person_mask=np.ones((height, width), bool), occluder_mask=np.zeros((height, width), bool),
                           keypoints=np.concatenate([uv[t], np.full((25, 1), 0.9)], 1).astype(np.float32))
               for t in range(T)]
-    scene = box_scene()
+    scene = box_scene(seat_z)
     body = BodyParamsNP(model="anny", model_version=model.version, shape=p.shape.double().numpy(),
                         pose=p.pose.double().numpy(), global_orient=p.global_orient.double().numpy(),
                         transl=p.transl.double().numpy())

@@ -138,3 +138,15 @@ def test_transform_params_matches_transforming_vertices(tmp_path):
         expect = model(p).vertices @ A.T + b
         got = model(transform_params(model, p, A, b)).vertices
         torch.testing.assert_close(got, expect, atol=1e-4, rtol=0)
+
+
+def test_transfer_vertex_labels_between_resolutions():
+    from mcd.body.transfer import transfer_vertex_labels
+
+    full, low = load_body_model("anny", "full"), load_body_model("anny", "low")
+    # part labels are geometric: moving them across resolutions must mostly agree with the target's own
+    moved = transfer_vertex_labels(full.part_labels.numpy(), full, low)
+    assert moved.shape == (low.num_vertices,)
+    assert (moved == low.part_labels.numpy()).mean() > 0.9
+    with pytest.raises(ValueError, match="last dimension"):
+        transfer_vertex_labels(np.zeros(5), full, low)

@@ -483,3 +483,18 @@ def test_results_crash_midway_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         rs.write_results(tmp_path, make_result())
     assert os.listdir(tmp_path) == [] and not rs.results_complete(tmp_path / "seq_a")
+
+
+def test_results_round_trip_keeps_body_contacts(tmp_path):
+    from mcd.io import MethodResult, read_results, write_results
+    from mcd.io.structures import BodyParamsNP
+
+    T, V = 2, 7
+    body = BodyParamsNP(model="anny", model_version="x", shape=np.zeros((T, 6)), pose=np.zeros((T, 3, 3)),
+                        global_orient=np.zeros((T, 3)), transl=np.zeros((T, 3)))
+    contacts = np.zeros((T, V), bool)
+    contacts[0, 3] = True
+    res = MethodResult(method="m", sequence="s", body=body, config={},
+                       diagnostics=[{"flags": [], "losses": {}, "timings_s": {}}] * T, body_contacts=contacts)
+    back = read_results(write_results(tmp_path, res))
+    np.testing.assert_array_equal(back.body_contacts, contacts)

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from mcd.body import BodyParams, load_body_model
+from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
 from mcd.io import MethodResult, Sequence, list_results, read_results
 from mcd.io.results import FAILED_FLAGS
 from validation import metrics
@@ -133,9 +134,14 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
     pool.deform_n += deform.per_vertex_mm.size
     pool.region_sum += float(deform.per_vertex_mm[deform.region_mask].sum())
     pool.region_n += deform.n_region
-    contacts = getattr(result, "body_contacts", None)
+    contacts = result.body_contacts
     if contacts is not None:
-        c = metrics.contact_precision_recall(np.asarray(contacts, dtype=bool), np.asarray(gt.body_contact, dtype=bool))
+        gt_contacts = np.asarray(gt.body_contact, dtype=bool)
+        if contacts.shape != gt_contacts.shape:
+            # Score at the ground truth's resolution (e.g. contacts labelled on the low-res body).
+            contacts = transfer_vertex_labels(contacts, model_for_vertex_count(result.body.model, contacts.shape[1]),
+                                              model_for_vertex_count(gt.body.model, gt_contacts.shape[1]))
+        c = metrics.contact_precision_recall(np.asarray(contacts, dtype=bool), gt_contacts)
         pool.tp, pool.fp, pool.fn, pool.has_contacts = pool.tp + c.tp, pool.fp + c.fp, pool.fn + c.fn, True
 
 

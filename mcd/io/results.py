@@ -140,7 +140,7 @@ def _check_result(res: MethodResult) -> tuple[str, dict, dict, dict]:
         "format_version": FORMAT_VERSION, "kind": "mcd-results", "method": res.method, "sequence": res.sequence,
         "num_frames": dims["T"], "coord_frame": res.coord_frame, "seed": seed,
         "package_versions": res.package_versions,
-        "has_body_points": "joints" in optional or "vertices" in optional,
+        "has_body_points": any(k in optional for k in ("joints", "vertices", "body_contacts")),
         "has_scene_vertices": "scene_vertices" in optional,
     }
     return source, {"header": header, "diagnostics": diagnostics}, body, optional
