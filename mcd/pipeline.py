@@ -28,7 +28,9 @@ from mcd.contacts import (
 )
 from mcd.stages.config import Stage1Config
 from mcd.stages.stage1 import Stage1Result, fit_stage1
+from mcd.stages.raycast_contacts import world_to_camera_scene
 from mcd.stages.stage2 import Stage2Config, Stage2Result, run_stage2
+from mcd.stages.stage3 import Stage3Config, run_stage3
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,7 @@ class FitConfig:
     stage1: Stage1Config = field(default_factory=Stage1Config)
     contacts: ContactsConfig = field(default_factory=ContactsConfig)
     stage2: Stage2Config = field(default_factory=Stage2Config)
+    stage3: Stage3Config = field(default_factory=Stage3Config)
     prox: ProxConfig = field(default_factory=ProxConfig)
     posa: PosaConfig = field(default_factory=PosaConfig)
     seed: int = 0
@@ -90,13 +93,6 @@ class FitInputs:
     gt_body_contacts: np.ndarray | None
 
 
-def scene_to_camera(scene: SceneMesh, world_to_camera: np.ndarray) -> SceneMesh:
-    """The scene with vertices mapped into the camera frame (topology and labels shared)."""
-    R, t = world_to_camera[:3, :3], world_to_camera[:3, 3]
-    return SceneMesh(vertices=scene.vertices @ R.T + t, faces=scene.faces, labels=scene.labels,
-                     label_names=scene.label_names, deformable=scene.deformable, part_ids=scene.part_ids)
-
-
 def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
     cam = seq.camera
     w2c = np.asarray(cam.world_to_camera, dtype=np.float64)
@@ -109,7 +105,7 @@ def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
     return FitInputs(
         sequence=seq, keypoints=seq.keypoints_array(), K=np.asarray(cam.K, np.float64),
         dist=np.asarray(cam.dist, np.float64), image_size=(int(cam.width), int(cam.height)),
-        person_masks=masks, scene_cam=scene_to_camera(seq.scene, w2c),
+        person_masks=masks, scene_cam=world_to_camera_scene(seq.scene, w2c),
         gravity_cam=w2c[:3, :3] @ np.array([0.0, 0.0, -1.0]), body_model=body_model, gt_body_contacts=gt_contacts)
 
 
@@ -189,6 +185,26 @@ def run_mcd_s1s2(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     return out
 
 
+def run_mcd_full(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
+    """MoCapDeform: Stages 1 + 2, then joint ARAP scene deformation and pose refinement."""
+    s1 = _stage1(inputs, cfg)
+    start = time.perf_counter()
+    probs = estimate_contacts(inputs, cfg, s1.params)
+    s2 = _stage2(inputs, cfg, s1, probs)
+    out = _stage2_output(s1, s2, probs)
+    s3 = run_stage3(s2, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
+                    cfg.stage3, cfg.stage2)
+    out.params = s3.params
+    for t, losses in enumerate(s3.frame_losses()):
+        out.flags[t].extend(f"stage3_{f}" for f in s3.flags[t])
+        out.losses[t].update({f"stage3_{k}": float(v) for k, v in losses.items()})
+    out.stage_seconds["stage3"] = float(s3.diagnostics.timings.total)
+    out.stage_seconds["contacts"] = (time.perf_counter() - start - out.stage_seconds["stage2"]
+                                     - out.stage_seconds["stage3"])
+    out.scene_vertices = s3.scene_vertices
+    return out
+
+
 def _baseline_output(s1: Stage1Result, res: BaselineResult, name: str) -> MethodOutput:
     out = _stage1_output(s1)
     out.params = res.params
@@ -224,6 +240,7 @@ def run_posa_method(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
 METHODS: dict[str, Callable[[FitInputs, FitConfig], MethodOutput]] = {
     "smplifyx": run_smplifyx,
     "mcd_s1s2": run_mcd_s1s2,
+    "mcd_full": run_mcd_full,
     "prox": run_prox_method,
     "posa": run_posa_method,
 }

@@ -43,3 +43,12 @@ PROXY_MEAN_DISTANCE = 0.01
 # --- synthetic scenes (synth.scenes, synth.physics.mjcf)
 #: At rest, the flex surface read from MuJoCo matches the rest scene mesh within this (m).
 SCENE_REST_MATCH = 1e-6
+
+# --- accuracy regression in CI (validation.regress, validation/baselines/*.json)
+#: Relative tolerance of a regression metric (of 100 - value for the non-collision score): with 5 %,
+#: a 10 % worsening of any headline metric fails while run-to-run float noise passes.
+REGRESS_REL_TOL = 0.05
+#: Absolute floors of the tolerance, for values near zero: mm metrics, percentage points, rates in [0, 1].
+REGRESS_ABS_TOL_MM = 0.1
+REGRESS_ABS_TOL_PCT = 0.02
+REGRESS_ABS_TOL_RATE = 0.005

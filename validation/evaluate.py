@@ -162,6 +162,8 @@ def evaluate(data: Path, results_roots: list[Path]) -> dict:
     with_gt = all(s.gt is not None for s in sequences.values())
     pools: dict[str, _Pool] = {}
     for root in results_roots:
+        if not Path(root).is_dir():
+            raise ValueError(f"{root}: expected a results folder written by mcd fit, not a file")
         dirs = list_results(root) if not (Path(root) / "result.json").is_file() else [Path(root)]
         for d in dirs:
             if d.name not in sequences:

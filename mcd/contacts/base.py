@@ -1,0 +1,67 @@
+"""The contact-estimator interface: posed bodies + gravity -> per-vertex contact probabilities.
+
+Shapes: B batch (frames), V body vertices.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mcd.body import BodyOutput
+from mcd.tolerances import EPS_LENGTH
+
+#: Probability at or above which a vertex counts as in contact (POSA's threshold).
+CONTACT_THRESHOLD = 0.5
+
+
+class ContactEstimator:
+    """Estimates which body vertices touch the scene.
+
+    ``estimate(body, gravity_dir)`` takes a :class:`mcd.body.BodyOutput` or its (B, V, 3)
+    vertices and the (3,) direction of gravity in the same frame (any length, pointing
+    down), and returns (B, V) float probabilities in [0, 1] (a torch tensor).
+    """
+
+    num_vertices: int
+
+    def estimate(self, body, gravity_dir) -> torch.Tensor:
+        raise NotImplementedError
+
+
+def contact_labels(probs, threshold: float = CONTACT_THRESHOLD) -> np.ndarray:
+    """(B, V) bool: probabilities (B, V) at or above ``threshold``."""
+    p = np.asarray(probs.detach().cpu() if isinstance(probs, torch.Tensor) else probs)
+    if p.ndim != 2 or p.dtype.kind != "f":
+        raise ValueError(f"probs: expected a float (B, V) array, got shape {p.shape} dtype {p.dtype}")
+    if not 0.0 < threshold <= 1.0:
+        raise ValueError(f"threshold: expected in (0, 1], got {threshold}")
+    return p >= threshold
+
+
+def body_vertices(body, num_vertices: int) -> torch.Tensor:
+    """(B, V, 3) float vertices of a BodyOutput or an array, checked against the model's V."""
+    if isinstance(body, BodyOutput):
+        v = body.vertices
+    elif isinstance(body, torch.Tensor):
+        v = body
+    elif isinstance(body, np.ndarray):
+        v = torch.as_tensor(body)
+    else:
+        raise TypeError(f"body: expected a BodyOutput, torch.Tensor or numpy.ndarray, got {type(body).__name__}")
+    v = v.detach()
+    if v.ndim != 3 or v.shape[1:] != (num_vertices, 3):
+        raise ValueError(f"body vertices: expected shape (B, {num_vertices}, 3), got {tuple(v.shape)}")
+    if not torch.is_floating_point(v):
+        v = v.double()
+    if not torch.isfinite(v).all():
+        raise ValueError("body vertices: contain non-finite values")
+    return v
+
+
+def unit_gravity(gravity_dir, dtype: torch.dtype) -> torch.Tensor:
+    """(3,) unit vector along ``gravity_dir`` (any non-zero length)."""
+    g = torch.as_tensor(np.asarray(gravity_dir.detach().cpu() if isinstance(gravity_dir, torch.Tensor)
+                                   else gravity_dir, dtype=np.float64))
+    if g.shape != (3,) or not torch.isfinite(g).all() or float(g.norm()) < EPS_LENGTH:
+        raise ValueError(f"gravity_dir: expected a finite non-zero (3,) vector, got {g.tolist()}")
+    return (g / g.norm()).to(dtype)

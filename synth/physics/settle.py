@@ -1,0 +1,214 @@
+"""Quasi-static settling of one frame: apply the frame's pose, then step until equilibrium.
+
+The body is one rigid body whose only degree of freedom is a vertical slide joint (a free
+body keeps rolling on a cushion, DESIGN.md section 8); its articulated pose is imposed by
+moving its proxy spheres in place (``model.geom_pos``), spread over a few ramp steps so
+the cushion is pushed rather than struck. Gravity then settles the support: the loop
+stops once the contact forces carry the weight and nothing moves. The state carries over
+to the next frame (warm start).
+
+Shapes: P proxy spheres.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from synth.physics.certificate import ContactForces, SimulationError, body_contact_forces, warning_numbers
+
+__all__ = ["SettleConfig", "BodyHandle", "SettleResult", "settle_frame"]
+
+
+@dataclass(frozen=True)
+class SettleConfig:
+    """Settling loop settings (steps are simulation steps of the model's timestep).
+
+    ramp_steps: steps over which a new pose is blended in. check_every: steps between
+    equilibrium checks (also the interval of the vertex-speed estimate). min_steps,
+    max_steps: bounds per frame; first_max_steps: for a sequence's first frame, which
+    starts from the rest scene with the body above it. force_tol: |force ratio - 1| to accept. speed_tol: m/s for
+    the fastest flex vertex and the body. stable_checks: consecutive passing checks needed.
+    max_drop: metres the body may fall below its imposed height before it is declared
+    unsupported (it fell through or off the scene).
+    """
+
+    ramp_steps: int = 5
+    check_every: int = 5
+    min_steps: int = 10
+    max_steps: int = 2000
+    first_max_steps: int = 6000
+    force_tol: float = 0.02
+    speed_tol: float = 0.005
+    stable_checks: int = 3
+    max_drop: float = 1.0
+
+    def __post_init__(self):
+        for name in ("ramp_steps", "check_every", "min_steps", "max_steps", "first_max_steps", "stable_checks"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= (0 if name == "ramp_steps" else 1)):
+                raise ValueError(f"SettleConfig.{name}: expected a positive integer, got {v!r}")
+        if min(self.max_steps, self.first_max_steps) < self.min_steps:
+            raise ValueError(f"SettleConfig: max_steps {self.max_steps} / first_max_steps {self.first_max_steps} "
+                             f"< min_steps {self.min_steps}")
+        for name in ("force_tol", "speed_tol", "max_drop"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"SettleConfig.{name}: expected a value > 0, got {v!r}")
+
+
+@dataclass
+class BodyHandle:
+    """Where the simulated body lives in a compiled model.
+
+    body_id; qpos_adr, dof_adr: its slide joint's addresses; geoms: contiguous range of its
+    proxy sphere geom ids; weight: m g (N). levels: the body's bounding-volume nodes by
+    depth, deepest first, each as (leaf nodes, their geoms, inner nodes, their children).
+    """
+
+    body_id: int
+    qpos_adr: int
+    dof_adr: int
+    geoms: range
+    weight: float
+    levels: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+
+    @staticmethod
+    def from_model(model: mujoco.MjModel, body_name: str, joint_name: str) -> "BodyHandle":
+        """Look the body up by name and make its sphere geoms movable in place.
+
+        Geoms compiled at the body origin are flagged to share the body frame and would
+        ignore ``geom_pos``: the flag is cleared. The body's static bounding-volume tree
+        (midphase) is refitted whenever the spheres move (:meth:`set_spheres`).
+        """
+        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name)
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
+        if bid < 0 or jid < 0:
+            raise ValueError(f"model has no body {body_name!r} with joint {joint_name!r}")
+        geoms = np.flatnonzero(model.geom_bodyid == bid)
+        if len(geoms) == 0 or np.any(np.diff(geoms) != 1):
+            raise ValueError(f"body {body_name!r}: expected a contiguous, non-empty range of geoms")
+        if np.any(model.geom_type[geoms] != mujoco.mjtGeom.mjGEOM_SPHERE):
+            raise ValueError(f"body {body_name!r}: expected sphere geoms only (their bounds do not depend on rotation)")
+        if np.any(model.body_ipos[bid] != 0) or np.any(model.body_iquat[bid] != [1, 0, 0, 0]):
+            raise ValueError(f"body {body_name!r}: expected its inertial frame at the body frame")
+        model.geom_sameframe[geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+        adr, num = int(model.body_bvhadr[bid]), int(model.body_bvhnum[bid])
+        nodes = np.arange(adr, adr + num)
+        depth = model.bvh_depth[nodes]
+        levels = []
+        for d in range(int(depth.max()), -1, -1):
+            level = nodes[depth == d]
+            ids = model.bvh_nodeid[level]
+            inner = level[ids < 0]
+            levels.append((level[ids >= 0], ids[ids >= 0], inner, adr + model.bvh_child[inner]))
+        weight = float(model.body_subtreemass[bid] * -model.opt.gravity[2])
+        return BodyHandle(bid, int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid]),
+                          range(int(geoms[0]), int(geoms[-1]) + 1), weight, levels)
+
+    def set_spheres(self, model: mujoco.MjModel, centers: np.ndarray) -> None:
+        """Move the proxy spheres to centers (P, 3) in the body frame (= world at qpos 0)
+        and refit the body's bounding boxes (leaves: the spheres; inner: their union)."""
+        model.geom_pos[self.geoms.start:self.geoms.stop] = centers
+        box = model.bvh_aabb
+        for leaves, geoms, inner, children in self.levels:
+            box[leaves, :3] = model.geom_pos[geoms]
+            box[leaves, 3:] = model.geom_rbound[geoms, None]
+            if len(inner):
+                a, b = box[children[:, 0]], box[children[:, 1]]
+                lo = np.minimum(a[:, :3] - a[:, 3:], b[:, :3] - b[:, 3:])
+                hi = np.maximum(a[:, :3] + a[:, 3:], b[:, :3] + b[:, 3:])
+                box[inner, :3] = (lo + hi) / 2
+                box[inner, 3:] = (hi - lo) / 2
+
+
+@dataclass
+class SettleResult:
+    """Outcome of one frame's settling. steps: simulation steps taken. converged: the
+    criteria held for ``stable_checks`` checks. forces: contact forces at the end.
+    max_vertex_speed, body_speed: m/s at the last check. warnings: {name: count} raised
+    during the frame. offset: the slide joint's position (m, body height change)."""
+
+    steps: int
+    converged: bool
+    forces: ContactForces
+    max_vertex_speed: float
+    body_speed: float
+    warnings: dict[str, int]
+    offset: float
+
+
+_BAD_STATE = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
+
+
+def _check_health(data: mujoco.MjData, raised: dict[str, int], frame: int | None) -> None:
+    """Raise SimulationError on a non-finite state or any MuJoCo warning raised this frame.
+
+    On a bad state MuJoCo warns and silently resets the data: that is divergence too.
+    """
+    bad = [k for k in _BAD_STATE if raised.get(k)]
+    if bad or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        raise SimulationError(f"the simulation diverged (non-finite or huge state; MuJoCo warnings {bad})", frame)
+    other = {k: v for k, v in raised.items() if v}
+    if other:
+        raise SimulationError(f"MuJoCo warnings {other}", frame)
+
+
+def settle_frame(model: mujoco.MjModel, data: mujoco.MjData, body: BodyHandle, start, target,
+                 config: SettleConfig = SettleConfig(), frame: int | None = None,
+                 imposed_offset: float = 0.0) -> SettleResult:
+    """Blend the proxy spheres from ``start`` (P, 3) to ``target`` (P, 3), then step until
+    quasi-static equilibrium or ``config.max_steps``.
+
+    imposed_offset: the slide position the motion itself asks for (0); a body falling more
+    than ``config.max_drop`` below it is unsupported. Raises SimulationError on
+    divergence, MuJoCo warnings, or an unsupported body; returns converged=False when the
+    step budget runs out (the caller decides).
+    """
+    start = np.asarray(start, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    warn0 = warning_numbers(data)
+    names = [mujoco.mjtWarning(i).name for i in range(len(warn0))]
+
+    def raised() -> dict[str, int]:
+        return dict(zip(names, (warning_numbers(data) - warn0).tolist()))
+
+    steps = 0
+    for k in range(1, config.ramp_steps + 1):
+        body.set_spheres(model, start + (target - start) * (k / config.ramp_steps))
+        mujoco.mj_step(model, data)
+        steps += 1
+    body.set_spheres(model, target)
+    _check_health(data, raised(), frame)
+
+    dt = config.check_every * model.opt.timestep
+    prev = data.flexvert_xpos.copy()
+    stable, converged = 0, False
+    speed = body_speed = np.inf
+    while steps < config.max_steps:
+        for _ in range(config.check_every):
+            mujoco.mj_step(model, data)
+        steps += config.check_every
+        _check_health(data, raised(), frame)
+        offset = float(data.qpos[body.qpos_adr])
+        if offset < imposed_offset - config.max_drop:
+            raise SimulationError(f"the body fell {imposed_offset - offset:.2f} m below its imposed height: "
+                                  "nothing in the scene supports it (is it placed over the furniture?)", frame)
+        xpos = data.flexvert_xpos
+        speed = float(np.max(np.linalg.norm(xpos - prev, axis=1)) / dt) if len(xpos) else 0.0
+        prev = xpos.copy()
+        body_speed = abs(float(data.qvel[body.dof_adr]))
+        if steps < config.min_steps:
+            continue
+        forces = body_contact_forces(model, data, body.geoms)
+        ok = (abs(forces.normal[2] / body.weight - 1.0) <= config.force_tol
+              and max(speed, body_speed) <= config.speed_tol)
+        stable = stable + 1 if ok else 0
+        if stable >= config.stable_checks:
+            converged = True
+            break
+    mujoco.mj_forward(model, data)
+    return SettleResult(steps=steps, converged=converged, forces=body_contact_forces(model, data, body.geoms),
+                        max_vertex_speed=speed, body_speed=body_speed, warnings=raised(),
+                        offset=float(data.qpos[body.qpos_adr]))
