@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -37,10 +37,13 @@ import torch
 
 from mcd.baselines.sdf import SceneSDF, exposed_points, grid_bounds_around, sdf_from_scene
 from mcd.body import BodyModel, BodyParams, load_body_model
+from mcd.config import config_to_dict
 from mcd.geometry import PointIndex, SurfaceIndex, check_mesh, face_normals, vertex_normals
 from mcd.io.structures import SceneMesh
+from mcd.stages.inputs import check_sequence_inputs, stage_config_from_dict
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
 from mcd.stages.priors import hyperbend_term, joint_limit_term, neutral_pull_term, pose_prior_for
+from mcd.stages.terms import temporal_terms, temporal_weights
 
 __all__ = [
     "PROX_CONTACT_PARTS",
@@ -177,18 +180,12 @@ class BaselineConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]):
         """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        if not isinstance(d, dict):
-            raise TypeError(f"{cls.__name__}.from_dict: expected a dict, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"{cls.__name__}: unknown key(s) {unknown}; known: {sorted(known)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        return stage_config_from_dict(cls, d)
 
 
 @dataclass(frozen=True)
@@ -319,19 +316,6 @@ def contact_term(points: torch.Tensor, normals: torch.Tensor, frame: torch.Tenso
     return ContactTerm(energy=total / count.clamp(min=1), active=active)
 
 
-def temporal_terms(transl: torch.Tensor, orient: torch.Tensor, pose: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Unweighted (T,) squared changes between consecutive frames; frame t carries the pair (t-1, t).
-
-    transl: (T, 3); orient: (T, 3) axis-angle; pose: (T, P, 3). Keys "temporal_transl",
-    "temporal_orient", "temporal_pose" (m^2, rad^2, rad^2).
-    """
-    def diff(x: torch.Tensor) -> torch.Tensor:
-        d = (x[1:] - x[:-1]).square().flatten(1).sum(-1)
-        return torch.cat([d.new_zeros(1), d])
-
-    return {"temporal_transl": diff(transl), "temporal_orient": diff(orient), "temporal_pose": diff(pose)}
-
-
 # ----------------------------------------------------------------------------- results
 @dataclass
 class BaselineTimings:
@@ -373,45 +357,14 @@ class BaselineResult:
 
 
 # ----------------------------------------------------------------------------- inputs
-def _as_tensor(x, name: str, dtype) -> torch.Tensor:
-    if isinstance(x, torch.Tensor):
-        return x.detach().to(dtype)
-    if isinstance(x, np.ndarray):
-        return torch.as_tensor(x, dtype=dtype)
-    raise TypeError(f"{name}: expected a torch.Tensor or numpy.ndarray, got {type(x).__name__}")
-
-
 def _check_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model, contact_sets):
-    if not isinstance(body_model, BodyModel):
-        raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
-    if not isinstance(stage1_params, BodyParams):
-        raise TypeError(f"stage1_params: expected BodyParams, got {type(stage1_params).__name__}")
-    if not isinstance(scene_cam, SceneMesh):
-        raise TypeError(f"scene_cam: expected a SceneMesh (camera frame), got {type(scene_cam).__name__}")
-    T = stage1_params.batch_size
-    if T < 1:
-        raise ValueError("stage1_params: expected at least one frame, got 0")
-    for f in fields(BodyParams):
-        if not torch.isfinite(getattr(stage1_params, f.name)).all():
-            raise ValueError(f"stage1_params.{f.name}: contains non-finite values")
-    dt = body_model.dtype
-    kp = _as_tensor(keypoints, "keypoints", dt)
-    if kp.shape != (T, 25, 3):
-        raise ValueError(f"keypoints: expected shape ({T}, 25, 3) (T, 25, 3) BODY_25, got {tuple(kp.shape)}")
-    K_t = _as_tensor(K, "K", dt)
-    if K_t.shape != (3, 3):
-        raise ValueError(f"K: expected shape (3, 3), got {tuple(K_t.shape)}")
-    dist_t = None if dist is None else _as_tensor(dist, "dist", dt).reshape(-1)
-    if dist_t is not None and dist_t.shape != (5,):
-        raise ValueError(f"dist: expected shape (5,) = (k1, k2, p1, p2, k3), got {tuple(dist_t.shape)}")
-    for name, x in (("keypoints", kp), ("K", K_t), ("dist", dist_t)):
-        if x is not None and not torch.isfinite(x).all():
-            raise ValueError(f"{name}: contains non-finite values")
+    seq = check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model)
+    T = seq.params.batch_size
     sets = np.asarray(contact_sets)
     if sets.shape != (T, body_model.num_vertices) or sets.dtype != bool:
         raise ValueError(f"contact sets: expected a ({T}, {body_model.num_vertices}) (T, V) bool array, "
                          f"got shape {sets.shape} dtype {sets.dtype}")
-    return kp, K_t, dist_t
+    return seq.keypoints, seq.K, seq.dist
 
 
 def _fit_model(body_model: BodyModel, cfg: BaselineConfig) -> BodyModel:
@@ -493,11 +446,7 @@ class BaselineProblem:
 
     def temporal(self, params: BodyParams) -> dict[str, torch.Tensor]:
         """Weighted (T,) temporal terms of the whole sequence's BodyParams (T, ...)."""
-        cfg = self.cfg
-        w = {"temporal_transl": cfg.temporal_transl_weight, "temporal_orient": cfg.temporal_orient_weight,
-             "temporal_pose": cfg.temporal_pose_weight}
-        raw = temporal_terms(params.transl, params.global_orient, params.pose)
-        return {k: w[k] * v for k, v in raw.items()}
+        return temporal_terms(params.transl, params.global_orient, params.pose, temporal_weights(self.cfg))
 
     def terms(self, params: BodyParams, refresh: bool = True) -> dict[str, torch.Tensor]:
         """Every weighted (T,) term of the sequence's BodyParams (T, ...), and their "total"."""

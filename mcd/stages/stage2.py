@@ -29,22 +29,24 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 import open3d as o3d
-import roma
 import torch
 
 from mcd.body import load_body_model
 from mcd.body.base import BodyModel, BodyParams
+from mcd.config import config_to_dict
 from mcd.geometry.mesh import face_normals
 from mcd.geometry.raycast import build_o3d_scene
 from mcd.io.structures import SceneMesh
+from mcd.stages.inputs import as_tensor, check_sequence_inputs, stage_config_from_dict
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
 from mcd.stages.priors import PosePrior, joint_limit_term, neutral_pull_term, pose_prior_for, shape_prior_term
 from mcd.stages.raycast_contacts import FrameHits, RaycastConfig, SceneIndex, raycast_contacts
+from mcd.stages.terms import temporal_terms, temporal_weights
 from mcd.tolerances import EPS_LENGTH
 
 __all__ = ["Stage2Config", "Stage2Timings", "Stage2Result", "run_stage2"]
@@ -168,32 +170,12 @@ class Stage2Config:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (tuples become lists, ``raycast`` a nested dict)."""
-        d = asdict(self)
-        d["lr_milestones"] = list(self.lr_milestones)
-        d["pose_joints"] = None if self.pose_joints is None else list(self.pose_joints)
-        return d
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Stage2Config":
         """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        if not isinstance(d, dict):
-            raise TypeError(f"Stage2Config.from_dict: expected a dict, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"Stage2Config: unknown key(s) {unknown}; known: {sorted(known)}")
-        kw = dict(d)
-        if "raycast" in kw and isinstance(kw["raycast"], dict):
-            rknown = {f.name for f in fields(RaycastConfig)}
-            runknown = sorted(set(kw["raycast"]) - rknown)
-            if runknown:
-                raise ValueError(f"Stage2Config.raycast: unknown key(s) {runknown}; known: {sorted(rknown)}")
-            kw["raycast"] = RaycastConfig(**kw["raycast"])
-        if "lr_milestones" in kw:
-            kw["lr_milestones"] = tuple(kw["lr_milestones"])
-        if kw.get("pose_joints") is not None:
-            kw["pose_joints"] = tuple(kw["pose_joints"])
-        return cls(**kw)
+        return stage_config_from_dict(cls, d)
 
 
 @dataclass
@@ -248,50 +230,18 @@ class Stage2Result:
 
 
 # ----------------------------------------------------------------------------- inputs
-def _as_tensor(x, name: str, dtype=None) -> torch.Tensor:
-    if isinstance(x, torch.Tensor):
-        return x.detach().to(dtype) if dtype is not None else x.detach()
-    if isinstance(x, np.ndarray):
-        return torch.as_tensor(x, dtype=dtype)
-    raise TypeError(f"{name}: expected a torch.Tensor or numpy.ndarray, got {type(x).__name__}")
-
-
 def _check_inputs(stage1_params, keypoints, person_masks, contact_probs, scene_cam, K, dist, body_model):
-    if not isinstance(body_model, BodyModel):
-        raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
-    if not isinstance(stage1_params, BodyParams):
-        raise TypeError(f"stage1_params: expected BodyParams, got {type(stage1_params).__name__}")
-    if not isinstance(scene_cam, SceneMesh):
-        raise TypeError(f"scene_cam: expected a SceneMesh (camera frame), got {type(scene_cam).__name__}")
-    T = stage1_params.batch_size
-    if T < 1:
-        raise ValueError("stage1_params: expected at least one frame, got 0")
-    dt = body_model.dtype
-    params = stage1_params.detach().to(dtype=dt)
-    kp = _as_tensor(keypoints, "keypoints", dt)
-    if kp.shape != (T, 25, 3):
-        raise ValueError(f"keypoints: expected shape ({T}, 25, 3) (T, 25, 3) BODY_25, got {tuple(kp.shape)}")
+    seq = check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model)
+    T = seq.params.batch_size
     masks = np.asarray(person_masks.cpu() if isinstance(person_masks, torch.Tensor) else person_masks)
     if masks.ndim != 3 or len(masks) != T or masks.dtype != bool:
         raise ValueError(f"person_masks: expected a ({T}, H, W) bool array, got shape {masks.shape} "
                          f"dtype {masks.dtype}")
-    probs = _as_tensor(contact_probs, "contact_probs", torch.float64).cpu().numpy()
+    probs = as_tensor(contact_probs, "contact_probs", torch.float64).cpu().numpy()
     if probs.shape != (T, body_model.num_vertices):
         raise ValueError(f"contact_probs: expected shape ({T}, {body_model.num_vertices}) (T, V), "
                          f"got {probs.shape}")
-    K_t = _as_tensor(K, "K", dt)
-    if K_t.shape != (3, 3):
-        raise ValueError(f"K: expected shape (3, 3), got {tuple(K_t.shape)}")
-    dist_t = None if dist is None else _as_tensor(dist, "dist", dt).reshape(-1)
-    if dist_t is not None and dist_t.shape != (5,):
-        raise ValueError(f"dist: expected shape (5,) = (k1, k2, p1, p2, k3), got {tuple(dist_t.shape)}")
-    for name, x in (("keypoints", kp), ("K", K_t), *((("dist", dist_t),) if dist_t is not None else ())):
-        if not torch.isfinite(x).all():
-            raise ValueError(f"{name}: contains non-finite values")
-    for f in fields(BodyParams):
-        if not torch.isfinite(getattr(params, f.name)).all():
-            raise ValueError(f"stage1_params.{f.name}: contains non-finite values")
-    return params, kp, masks, probs, K_t, dist_t
+    return seq.params, seq.keypoints, masks, probs, seq.K, seq.dist
 
 
 # ----------------------------------------------------------------------------- fit model
@@ -436,23 +386,8 @@ def _data_terms(pb: _Problem, a: int, b: int, vert_obs: torch.Tensor, vert_un: t
 
 
 def _temporal_terms(pb: _Problem, transl, orient, pose) -> dict[str, torch.Tensor]:
-    """Weighted (T,) temporal terms; frame t carries the pair (t-1, t), frame 0 carries 0.
-
-    The orientation change is half the squared chordal distance |R_t - R_{t-1}|_F^2 / 2 = 2 (1 - cos a),
-    which equals a^2 for small angles a like the L2 on rotation vectors but is not fooled by two
-    rotation vectors that wrap around pi for nearly the same rotation.
-    """
-    cfg = pb.cfg
-
-    def diff(x: torch.Tensor) -> torch.Tensor:
-        d = (x[1:] - x[:-1]).square().flatten(1).sum(-1)
-        return torch.cat([d.new_zeros(1), d])
-
-    return {
-        "temporal_transl": cfg.temporal_transl_weight * diff(transl),
-        "temporal_orient": cfg.temporal_orient_weight * 0.5 * diff(roma.rotvec_to_rotmat(orient)),
-        "temporal_pose": cfg.temporal_pose_weight * diff(pose),
-    }
+    """Weighted (T,) temporal terms (:func:`mcd.stages.terms.temporal_terms`, chordal orientation change)."""
+    return temporal_terms(transl, orient, pose, temporal_weights(pb.cfg), orientation="chordal")
 
 
 def _prior_term(pb: _Problem, pose: torch.Tensor, shape: torch.Tensor, pose1: torch.Tensor) -> torch.Tensor:

@@ -36,14 +36,14 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-import roma
 import torch
 
 from mcd.body.base import BodyModel, BodyParams
+from mcd.config import config_to_dict
 from mcd.geometry.arap import ArapSolver
 from mcd.geometry.mesh import clean_mesh, face_normals, k_ring, submesh, vertex_adjacency, vertex_normals
 from mcd.geometry.nearest import PointIndex, SurfaceIndex
@@ -56,10 +56,12 @@ from mcd.stages.controls import (
     select_controls,
 )
 from mcd.stages.deformable import DeformableSegmenter, deformable_mask
+from mcd.stages.inputs import as_tensor, stage_config_from_dict
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
 from mcd.stages.priors import joint_limit_term, neutral_pull_term, pose_prior_for, shape_prior_term
 from mcd.stages.raycast_contacts import FrameHits
 from mcd.stages.stage2 import Stage2Config, Stage2Result
+from mcd.stages.terms import temporal_terms, temporal_weights
 
 __all__ = ["Stage3Config", "Stage3Timings", "Stage3Diagnostics", "Stage3Result", "Stage3Variables",
            "Stage3Problem", "run_stage3", "TERMS"]
@@ -173,18 +175,12 @@ class Stage3Config:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
-        return asdict(self)
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Stage3Config":
         """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        if not isinstance(d, dict):
-            raise TypeError(f"Stage3Config.from_dict: expected a dict, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"Stage3Config: unknown key(s) {unknown}; known: {sorted(known)}")
-        return cls(**d)
+        return stage_config_from_dict(cls, d)
 
 
 @dataclass
@@ -533,14 +529,6 @@ class Stage3Variables:
 
 
 # ----------------------------------------------------------------------------- the problem
-def _as_tensor(x, name: str, dtype) -> torch.Tensor:
-    if isinstance(x, torch.Tensor):
-        return x.detach().to(dtype)
-    if isinstance(x, np.ndarray):
-        return torch.as_tensor(x, dtype=dtype)
-    raise TypeError(f"{name}: expected a torch.Tensor or numpy.ndarray, got {type(x).__name__}")
-
-
 def _per_frame_mean(values: torch.Tensor, frame: torch.Tensor, n_frames: int) -> torch.Tensor:
     """(n_frames,) mean of values (M,) per frame index (M,), 0 for frames without rows."""
     total = values.new_zeros(n_frames).index_add(0, frame, values)
@@ -585,19 +573,19 @@ class Stage3Problem:
         for f in fields(BodyParams):
             if not torch.isfinite(getattr(self.params0, f.name)).all():
                 raise ValueError(f"params.{f.name}: contains non-finite values")
-        kp = _as_tensor(keypoints, "keypoints", dt).clone()
+        kp = as_tensor(keypoints, "keypoints", dt).clone()
         if kp.shape != (T, 25, 3):
             raise ValueError(f"keypoints: expected shape ({T}, 25, 3) (T, 25, 3) BODY_25, got {tuple(kp.shape)}")
         kp[..., 2] = torch.where(kp[..., 2] > cfg2.keypoint_min_confidence, kp[..., 2], torch.zeros_like(kp[..., 2]))
         self.keypoints = kp
-        probs = _as_tensor(contact_probs, "contact_probs", torch.float64).cpu().numpy()
+        probs = as_tensor(contact_probs, "contact_probs", torch.float64).cpu().numpy()
         V = body_model.num_vertices
         if probs.shape != (T, V):
             raise ValueError(f"contact_probs: expected shape ({T}, {V}) (T, V), got {probs.shape}")
-        self.K = _as_tensor(K, "K", dt)
+        self.K = as_tensor(K, "K", dt)
         if self.K.shape != (3, 3):
             raise ValueError(f"K: expected shape (3, 3), got {tuple(self.K.shape)}")
-        self.dist = None if dist is None else _as_tensor(dist, "dist", dt).reshape(-1)
+        self.dist = None if dist is None else as_tensor(dist, "dist", dt).reshape(-1)
         if self.dist is not None and self.dist.shape != (5,):
             raise ValueError(f"dist: expected shape (5,) = (k1, k2, p1, p2, k3), got {tuple(self.dist.shape)}")
         for name, x in (("keypoints", kp), ("K", self.K), ("contact_probs", torch.as_tensor(probs))):
@@ -803,17 +791,9 @@ class Stage3Problem:
         return terms
 
     def _temporal_terms(self, var: Stage3Variables) -> dict[str, torch.Tensor]:
-        """Weighted (T,) temporal terms; frame t carries the pair (t-1, t), frame 0 carries 0."""
-        cfg2 = self.cfg2
-
-        def diff(x: torch.Tensor) -> torch.Tensor:
-            d = (x[1:] - x[:-1]).square().flatten(1).sum(-1)
-            return torch.cat([d.new_zeros(1), d])
-
-        # The orientation change as Stage 2 measures it: half the squared chordal distance of the rotations.
-        return {"temporal_transl": cfg2.temporal_transl_weight * diff(var.transl),
-                "temporal_orient": cfg2.temporal_orient_weight * 0.5 * diff(roma.rotvec_to_rotmat(var.orient)),
-                "temporal_pose": cfg2.temporal_pose_weight * diff(var.pose(0, self.T))}
+        """Weighted (T,) temporal terms, the orientation change measured as Stage 2 does (chordal)."""
+        return temporal_terms(var.transl, var.orient, var.pose(0, self.T), temporal_weights(self.cfg2),
+                              orientation="chordal")
 
     def terms(self, var: Stage3Variables, refresh: bool = False) -> dict[str, torch.Tensor]:
         """Every weighted per-frame (T,) term of E3 and their sum "total" (graph kept)."""

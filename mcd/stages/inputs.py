@@ -1,0 +1,91 @@
+"""Input checks shared by the sequence fits (Stage 2, the PROX/POSA baselines) and their configs.
+
+Shapes: T frames.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any, TypeVar
+
+import numpy as np
+import torch
+
+from mcd.body.base import BodyModel, BodyParams
+from mcd.config import config_from_dict
+from mcd.io.structures import SceneMesh
+
+__all__ = ["SequenceInputs", "as_tensor", "check_sequence_inputs", "stage_config_from_dict"]
+
+C = TypeVar("C")
+
+
+def stage_config_from_dict(cls: type[C], data: Any) -> C:
+    """``cls`` from a dict (:func:`mcd.config.config_from_dict`): missing keys keep their defaults.
+
+    Raises TypeError for a non-dict and ValueError naming the unknown key(s) ("unknown key") at the
+    top level; nested configs and tuple fields are converted by the generic function.
+    """
+    if not isinstance(data, dict):
+        raise TypeError(f"{cls.__name__}.from_dict: expected a dict, got {type(data).__name__}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown key(s) {unknown}; known: {sorted(known)}")
+    return config_from_dict(cls, data)
+
+
+def as_tensor(x, name: str, dtype=None) -> torch.Tensor:
+    """A detached tensor of ``x`` (torch.Tensor or numpy.ndarray), converted to ``dtype`` when given."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().to(dtype) if dtype is not None else x.detach()
+    if isinstance(x, np.ndarray):
+        return torch.as_tensor(x, dtype=dtype)
+    raise TypeError(f"{name}: expected a torch.Tensor or numpy.ndarray, got {type(x).__name__}")
+
+
+@dataclass
+class SequenceInputs:
+    """Checked inputs of a sequence fit, in the body model's dtype.
+
+    params: BodyParams (T, ...), detached; keypoints: (T, 25, 3); K: (3, 3); dist: (5,) or None.
+    """
+
+    params: BodyParams
+    keypoints: torch.Tensor
+    K: torch.Tensor
+    dist: torch.Tensor | None
+
+
+def check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model) -> SequenceInputs:
+    """Types, shapes and finiteness of the inputs every sequence fit takes.
+
+    stage1_params: BodyParams (T, ...), T >= 1; keypoints: (T, 25, 3) BODY_25 (u, v, confidence);
+    scene_cam: a SceneMesh; K: (3, 3); dist: (5,) or None; body_model: a BodyModel.
+    """
+    if not isinstance(body_model, BodyModel):
+        raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
+    if not isinstance(stage1_params, BodyParams):
+        raise TypeError(f"stage1_params: expected BodyParams, got {type(stage1_params).__name__}")
+    if not isinstance(scene_cam, SceneMesh):
+        raise TypeError(f"scene_cam: expected a SceneMesh (camera frame), got {type(scene_cam).__name__}")
+    T = stage1_params.batch_size
+    if T < 1:
+        raise ValueError("stage1_params: expected at least one frame, got 0")
+    dt = body_model.dtype
+    params = stage1_params.detach().to(dtype=dt)
+    for f in fields(BodyParams):
+        if not torch.isfinite(getattr(params, f.name)).all():
+            raise ValueError(f"stage1_params.{f.name}: contains non-finite values")
+    kp = as_tensor(keypoints, "keypoints", dt)
+    if kp.shape != (T, 25, 3):
+        raise ValueError(f"keypoints: expected shape ({T}, 25, 3) (T, 25, 3) BODY_25, got {tuple(kp.shape)}")
+    K_t = as_tensor(K, "K", dt)
+    if K_t.shape != (3, 3):
+        raise ValueError(f"K: expected shape (3, 3), got {tuple(K_t.shape)}")
+    dist_t = None if dist is None else as_tensor(dist, "dist", dt).reshape(-1)
+    if dist_t is not None and dist_t.shape != (5,):
+        raise ValueError(f"dist: expected shape (5,) = (k1, k2, p1, p2, k3), got {tuple(dist_t.shape)}")
+    for name, x in (("keypoints", kp), ("K", K_t), ("dist", dist_t)):
+        if x is not None and not torch.isfinite(x).all():
+            raise ValueError(f"{name}: contains non-finite values")
+    return SequenceInputs(params=params, keypoints=kp, K=K_t, dist=dist_t)
