@@ -413,13 +413,15 @@ def write_preview(seq, path: str | os.PathLike, max_frames: int = 8, columns: in
 @dataclass
 class GenerationReport:
     """Outcome of :func:`generate`. written / skipped: sequence names; frames: frames written;
-    seconds: wall time; out_dir: the dataset root."""
+    seconds: wall time; out_dir: the dataset root; failed: sequence name -> why every attempt
+    was rejected (also in ``<out>/failures.json``)."""
 
     out_dir: Path
     written: list[str]
     skipped: list[str]
     frames: int
     seconds: float
+    failed: dict[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def frames_per_second(self) -> float:
@@ -438,16 +440,23 @@ def _model(cfg: GeneratorConfig):
     return _MODEL_CACHE[key]
 
 
-def _work(args: tuple[GeneratorConfig, SequencePlan, str, bool]) -> tuple[str, int]:
-    """Generate and write one sequence (also the worker entry point)."""
+def _work(args: tuple[GeneratorConfig, SequencePlan, str, bool]) -> tuple[str, int, str | None]:
+    """Generate and write one sequence (also the worker entry point).
+
+    Returns (name, frames, None), or (name, 0, reason) when every attempt was rejected: one
+    impossible sequence must not stop a long run.
+    """
     from mcd.io.dataset import write_sequence
 
     cfg, plan, out_dir, preview = args
-    seq = generate_sequence(cfg, plan, _model(cfg))
+    try:
+        seq = generate_sequence(cfg, plan, _model(cfg))
+    except RuntimeError as exc:
+        return plan.name, 0, str(exc)
     write_sequence(out_dir, seq, overwrite=True)
     if preview:
         write_preview(seq, Path(out_dir) / PREVIEW_DIR / f"{plan.name}.png")
-    return plan.name, len(seq.frames)
+    return plan.name, len(seq.frames), None
 
 
 def _check_manifest(out_dir: Path, cfg_dict: dict, seed: int) -> None:
@@ -510,16 +519,25 @@ def generate(
             png = out / PREVIEW_DIR / f"{p.name}.png"
             if not png.is_file():
                 write_preview(read_sequence(out / p.name, load_frames="lazy"), png)
-    written, frames = [], 0
+    written, frames, failed = [], 0, {}
+
+    def collect(name: str, n: int, reason: str | None) -> None:
+        nonlocal frames
+        if reason is None:
+            written.append(name)
+            frames += n
+        else:
+            failed[name] = reason
+            tqdm.write(f"mcd generate: {name} FAILED: {reason}", file=sys.stderr)
+        bar.update(1)
+
     bar = tqdm(total=len(plans), initial=len(done), unit="seq", desc=f"mcd generate {cfg.name}",
                disable=not progress, file=sys.stderr)
     jobs = [(cfg, p, str(out), preview) for p in todo]
     try:
         if workers == 1 or len(jobs) <= 1:
-            for name, n in map(_work, jobs):
-                written.append(name)
-                frames += n
-                bar.update(1)
+            for result in map(_work, jobs):
+                collect(*result)
         else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -530,17 +548,18 @@ def generate(
                 futures = [pool.submit(_work, job) for job in jobs]
                 try:
                     for fut in as_completed(futures):
-                        name, n = fut.result()
-                        written.append(name)
-                        frames += n
-                        bar.update(1)
+                        collect(*fut.result())
                 except BaseException:
                     for fut in futures:
                         fut.cancel()
                     raise
     finally:
         bar.close()
-    return GenerationReport(out, sorted(written), [p.name for p in done], frames, time.perf_counter() - t0)
+    from mcd.io._files import write_json
+
+    write_json(out / "failures.json", dict(sorted(failed.items())))
+    return GenerationReport(out, sorted(written), [p.name for p in done], frames, time.perf_counter() - t0,
+                            failed=dict(sorted(failed.items())))
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -572,6 +591,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"mcd generate: {len(report.written)} sequences written, {len(report.skipped)} already complete, "
           f"{report.frames} frames in {report.seconds:.1f} s ({report.frames_per_second:.2f} frames/s) "
           f"-> {report.out_dir}")
+    if report.failed:
+        print(f"mcd generate: {len(report.failed)} sequence(s) failed after every attempt: "
+              f"{', '.join(report.failed)} (reasons in {report.out_dir / 'failures.json'})", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -193,3 +193,26 @@ def test_rejected_attempts_are_redrawn(monkeypatch):
     monkeypatch.setattr(gen, "_simulate", refuse_all)
     with pytest.raises(RuntimeError, match=f"all {cfg.max_attempts} attempts rejected"):
         gen.generate_sequence(cfg, plan, gen._model(cfg))
+
+
+def test_a_sequence_that_always_fails_is_recorded_and_the_run_goes_on(monkeypatch, tmp_path):
+    import json
+
+    import synth.generate as gen
+
+    cfg = _tiny(sequences=2, max_attempts=1)
+    first = plan_sequences(cfg)[0].name
+    real = gen._simulate
+
+    def refuse_first_sequence(build, model, motion, rng):
+        if calls.setdefault("n", 0) == 0:
+            calls["n"] = 1
+            raise gen.SequenceRejected("physics: refused for the test")
+        return real(build, model, motion, rng)
+
+    calls: dict = {}
+    monkeypatch.setattr(gen, "_simulate", refuse_first_sequence)
+    report = generate(cfg, tmp_path / "d", progress=False)
+    assert list(report.failed) == [first]
+    assert len(report.written) == 1
+    assert json.loads((tmp_path / "d" / "failures.json").read_text()) == report.failed
