@@ -40,7 +40,8 @@ IMG_DIR = Path(__file__).resolve().parents[1] / "docs" / "img"
 def recipe(furniture_type: str) -> SceneRecipe:
     if furniture_type == "beanbag":
         # Away from the wall: a person reclining in it must not put the head through the wall.
-        return SceneRecipe(FURNITURE_TYPES["beanbag"](), Room(size=(5.0, 4.5), walls=("back", "left")), position=(0.0, -0.6))
+        room = Room(size=(5.0, 4.5), walls=("back", "left"))
+        return SceneRecipe(FURNITURE_TYPES["beanbag"](), room, position=(0.0, -0.6))
     return default_recipe(furniture_type, occluders=False)
 
 

@@ -457,7 +457,8 @@ def seated_shift(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, f
     seat_mask = poser.mask("gluteus", "thigh_left", "thigh_right")
     back_mask = poser.mask("back")
     max_lean = np.radians(rng.uniform(18, 28) if anchor.back_distance is not None else rng.uniform(6, 12))
-    sway = np.sin(2 * np.pi * cycles * np.clip(t / lean_start, 0, 1) + phase) * (1 - _ramp(t, lean_start - 0.1, lean_start))
+    sway = (np.sin(2 * np.pi * cycles * np.clip(t / lean_start, 0, 1) + phase)
+            * (1 - _ramp(t, lean_start - 0.1, lean_start)))
     lean = max_lean * _ramp(t, lean_start, min(lean_start + 0.3, 1.0))
     # Reclining opens the hips and the shoulders so thighs and hands stay where they were.
     configs = [replace(seated, side=float(side_amp * w), lean=float(l), hip=float(seated.hip - l),

@@ -177,7 +177,8 @@ def test_seated_frame_is_certified(sit, sofa):
     assert gt.body.transl[-1, 2] < motion.transl[-1, 2] + sofa.supports["seat_0"].centre[2]  # it sank
     # Rigid parts never move; the seat cushion is dented under the buttocks.
     rigid = ~sofa.mesh.deformable
-    np.testing.assert_array_equal(gt.scene_vertices[:, rigid], np.broadcast_to(sofa.mesh.vertices[rigid], (T, rigid.sum(), 3)))
+    rest = np.broadcast_to(sofa.mesh.vertices[rigid], (T, rigid.sum(), 3))
+    np.testing.assert_array_equal(gt.scene_vertices[:, rigid], rest)
     # Contact labels: the gluteus touches, and the touched scene vertices are on the seat or floor.
     glute = model.part_mask("gluteus")
     assert gt.body_contact[-1, glute].mean() > 0.3

@@ -164,7 +164,8 @@ def scene_contact_mask(scene_vertices, body_vertices, body_faces, distance: floa
     if not near.any():
         return out
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(bv.astype(np.float32)), o3d.core.Tensor(np.asarray(body_faces).astype(np.uint32)))
+    scene.add_triangles(o3d.core.Tensor(bv.astype(np.float32)),
+                        o3d.core.Tensor(np.asarray(body_faces).astype(np.uint32)))
     q = o3d.core.Tensor(sv[near].astype(np.float32))
     d = scene.compute_distance(q).numpy()
     inside = scene.compute_occupancy(q, nsamples=3).numpy() > 0.5
@@ -230,6 +231,7 @@ def certify(forces: ContactForces, weight: float, max_vertex_speed: float, body_
     if not converged:
         cert.failures.append(f"no equilibrium within {steps} steps")
     if not cert.penetration_p99 <= penetration_tol:
-        cert.failures.append(f"penetration p99 {cert.penetration_p99 * 1e3:.1f} mm above {penetration_tol * 1e3:.0f} mm")
+        cert.failures.append(f"penetration p99 {cert.penetration_p99 * 1e3:.1f} mm above "
+                             f"{penetration_tol * 1e3:.0f} mm")
     cert.passed = not cert.failures
     return cert

@@ -173,7 +173,8 @@ def sphere_proxy(vertices, faces, vertex_ids, radii, part_labels) -> SphereProxy
     radii = np.asarray(radii, dtype=np.float64)
     labels = np.asarray(part_labels)
     if radii.shape != ids.shape or labels.shape != (len(v),):
-        raise ValueError(f"radii: expected shape {ids.shape}, part_labels ({len(v)},); got {radii.shape}, {labels.shape}")
+        raise ValueError(f"radii: expected shape {ids.shape}, part_labels ({len(v)},); "
+                         f"got {radii.shape}, {labels.shape}")
     centers = v[ids] - radii[:, None] * vertex_normals(v, f)[ids]
     return SphereProxy(centers=centers, radii=radii, vertex_ids=ids, part_labels=labels[ids])
 
@@ -261,14 +262,15 @@ def proxy_mjcf(proxy: SphereProxy, mass_properties: MassProperties, damping: flo
         raise ValueError(f"damping: expected a value >= 0 (N s/m), got {damping!r}")
     m = mass_properties
     inertia = np.linalg.eigvalsh(m.inertia)
+    diag = " ".join(f"{x:.6g}" for x in inertia)
     lines = [f'<body name="{name}" pos="0 0 0">',
-             f'  <inertial pos="0 0 0" mass="{m.mass:.6g}" diaginertia="{inertia[0]:.6g} {inertia[1]:.6g} {inertia[2]:.6g}"/>',
+             f'  <inertial pos="0 0 0" mass="{m.mass:.6g}" diaginertia="{diag}"/>',
              f'  <joint name="{name}_z" type="slide" axis="0 0 1" damping="{damping:.6g}" limited="false"/>']
     names = []
     for i, (c, r) in enumerate(zip(proxy.centers, proxy.radii)):
         names.append(f"{name}_s{i}")
         lines.append(f'  <geom name="{names[-1]}" type="sphere" size="{r:.6g}" pos="{c[0]:.6g} {c[1]:.6g} {c[2]:.6g}" '
-                     f'density="0" friction="{friction:.4g} 0.005 0.0001" contype="{contype}" conaffinity="{conaffinity}" '
-                     f'group="3"/>')
+                     f'density="0" friction="{friction:.4g} 0.005 0.0001" contype="{contype}" '
+                     f'conaffinity="{conaffinity}" group="3"/>')
     lines.append("</body>")
     return ProxyMJCF(body_xml="\n".join(lines), body_name=name, joint_name=f"{name}_z", geom_names=names)

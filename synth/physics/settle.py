@@ -28,10 +28,10 @@ class SettleConfig:
     ramp_steps: steps over which a new pose is blended in. check_every: steps between
     equilibrium checks (also the interval of the vertex-speed estimate). min_steps,
     max_steps: bounds per frame; first_max_steps: for a sequence's first frame, which
-    starts from the rest scene with the body above it. force_tol: |force ratio - 1| to accept. speed_tol: m/s for
-    the fastest flex vertex and the body. stable_checks: consecutive passing checks needed.
-    max_drop: metres the body may fall below its imposed height before it is declared
-    unsupported (it fell through or off the scene).
+    starts from the rest scene with the body above it. force_tol: |force ratio - 1| to
+    accept. speed_tol: m/s for the fastest flex vertex and the body. stable_checks:
+    consecutive passing checks needed. max_drop: metres the body may fall below its
+    imposed height before it is declared unsupported (it fell through or off the scene).
     """
 
     ramp_steps: int = 5
@@ -156,15 +156,15 @@ def _check_health(data: mujoco.MjData, raised: dict[str, int], frame: int | None
 
 
 def settle_frame(model: mujoco.MjModel, data: mujoco.MjData, body: BodyHandle, start, target,
-                 config: SettleConfig = SettleConfig(), frame: int | None = None,
-                 imposed_offset: float = 0.0) -> SettleResult:
+                 config: SettleConfig = SettleConfig(), frame: int | None = None) -> SettleResult:
     """Blend the proxy spheres from ``start`` (P, 3) to ``target`` (P, 3), then step until
     quasi-static equilibrium or ``config.max_steps``.
 
-    imposed_offset: the slide position the motion itself asks for (0); a body falling more
-    than ``config.max_drop`` below it is unsupported. Raises SimulationError on
-    divergence, MuJoCo warnings, or an unsupported body; returns converged=False when the
-    step budget runs out (the caller decides).
+    The spheres sit at the imposed pose, so the slide joint's position is the body's
+    settled height change; below ``-config.max_drop`` the body is unsupported. frame: the
+    frame index, for error messages. Raises SimulationError on divergence, MuJoCo
+    warnings or an unsupported body; returns converged=False when the step budget runs
+    out (the caller decides).
     """
     start = np.asarray(start, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
@@ -192,8 +192,8 @@ def settle_frame(model: mujoco.MjModel, data: mujoco.MjData, body: BodyHandle, s
         steps += config.check_every
         _check_health(data, raised(), frame)
         offset = float(data.qpos[body.qpos_adr])
-        if offset < imposed_offset - config.max_drop:
-            raise SimulationError(f"the body fell {imposed_offset - offset:.2f} m below its imposed height: "
+        if offset < -config.max_drop:
+            raise SimulationError(f"the body fell {-offset:.2f} m below its imposed height: "
                                   "nothing in the scene supports it (is it placed over the furniture?)", frame)
         xpos = data.flexvert_xpos
         speed = float(np.max(np.linalg.norm(xpos - prev, axis=1)) / dt) if len(xpos) else 0.0

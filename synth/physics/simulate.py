@@ -128,7 +128,8 @@ def check_motion_in_scene(scene_build: SceneBuild, vertices: np.ndarray, max_rig
         out = np.any((vertices[..., :2] < lo) | (vertices[..., :2] > hi), axis=-1)
         if out.any():
             t = int(np.flatnonzero(out.any(axis=1))[0])
-            raise ValueError(f"motion: the body leaves the room's floor [{lo.round(2).tolist()}, {hi.round(2).tolist()}] "
+            raise ValueError(f"motion: the body leaves the room's floor "
+                             f"[{lo.round(2).tolist()}, {hi.round(2).tolist()}] "
                              f"at frame {t} (body x/y range {vertices[t, :, :2].min(0).round(2).tolist()} .. "
                              f"{vertices[t, :, :2].max(0).round(2).tolist()}): the motion does not fit the scene")
     ids = np.arange(vertices.shape[1]) if sample is None else np.asarray(sample)
@@ -237,7 +238,8 @@ def simulate_sequence(scene_build: SceneBuild, body_model: BodyModel, motion: Mo
         raise ValueError(f"support: expected one of {sorted(scene_build.supports)}, got {support!r}")
     if motion.shape.shape != (body_model.shape_dim,) or motion.pose.shape[1:] != (len(body_model.pose_joint_names), 3):
         raise ValueError(f"motion: shape {motion.shape.shape} / pose {motion.pose.shape} do not fit body model "
-                         f"{body_model.name} ({body_model.shape_dim} shape values, {len(body_model.pose_joint_names)} joints)")
+                         f"{body_model.name} ({body_model.shape_dim} shape values, "
+                         f"{len(body_model.pose_joint_names)} joints)")
     for name in ("pose", "global_orient", "transl"):
         if not np.isfinite(getattr(motion, name)).all():
             raise ValueError(f"motion.{name}: contains non-finite values")
