@@ -8,8 +8,8 @@ validation.metrics), wall-clock and process-CPU seconds per frame (CPU time is w
 machine does not distort). Conditions: sigma = 2 px noise with 3% dropouts and an unknown shape
 (the target: PA-PJE <= 60 mm, <= 0.5 s per frame), and noise-free with the true shape known.
 
-Run: .venv/bin/python benchmarks/bench_stage1.py [--frames 30] [--sets 3] [--json out.json]
-On 2 cores: taskset -c 0,1 env OMP_NUM_THREADS=2 .venv/bin/python benchmarks/bench_stage1.py --threads 2
+Run: .venv/bin/python benchmarks/bench_stage1.py [--frames 30] [--sets 3] [--threads 1] [--json out.json]
+(on 2 cores, taskset -c 0,1; one torch thread, the Stage1Config default, was the fastest here).
 """
 from __future__ import annotations
 
@@ -37,11 +37,11 @@ def postures(T: int) -> list[str]:
     return ["seated"] * seated + ["lying"] * lying + ["standing"] * (T - seated - lying)
 
 
-def run(T: int, sets: int, noise: float, known_shape: bool, low) -> dict:
+def run(T: int, sets: int, noise: float, known_shape: bool, low, threads: int) -> dict:
     pa, pj, wall, cpu, flags = [], [], 0.0, 0.0, {}
     for seed in range(sets):
         view = synthetic_view(postures(T), seed=100 + seed, noise_px=noise, dropout=0.03 if noise else 0.0)
-        cfg = dataclasses.replace(Stage1Config(), optimize_shape=not known_shape)
+        cfg = dataclasses.replace(Stage1Config(), optimize_shape=not known_shape, torch_threads=threads)
         shape = view.params.shape[0] if known_shape else None
         w0, c0 = time.perf_counter(), time.process_time()
         res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low, cfg, shape=shape)
@@ -63,16 +63,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=30, help="frames per sequence (T)")
     ap.add_argument("--sets", type=int, default=3, help="synthetic sequences per condition")
-    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (Stage1Config.torch_threads)")
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
     low = load_body_model("anny", resolution="low")
-    fit_stage1(synthetic_view(["standing"], seed=0).keypoints, synthetic_view(["standing"], seed=0).K, None,
-               (WIDTH, HEIGHT), low)  # warm-up: model caches, first-call allocations
+    warm = synthetic_view(["standing"], seed=0)
+    fit_stage1(warm.keypoints, warm.K, warm.dist, (WIDTH, HEIGHT), low)  # warm-up: caches, first allocations
     results = {
-        "sigma2_unknown_shape": run(args.frames, args.sets, 2.0, False, low),
-        "noise_free_known_shape": run(args.frames, args.sets, 0.0, True, low),
+        "sigma2_unknown_shape": run(args.frames, args.sets, 2.0, False, low, args.threads),
+        "noise_free_known_shape": run(args.frames, args.sets, 0.0, True, low, args.threads),
     }
     print(f"Stage 1, T = {args.frames}, {args.sets} sequences per condition, {args.threads} thread(s)")
     print(f"{'condition':26s} {'frames':>6s} {'PA-PJE':>7s} {'median':>7s} {'p90':>6s} {'PJE':>6s} "

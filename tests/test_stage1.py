@@ -195,10 +195,10 @@ def test_pose_prior_is_zero_at_its_modes(low):
     prior = pose_prior_for(low)
     P = len(low.pose_joint_names)
     assert float(joint_limit_term(low.default_params(1).pose, prior)) == 0.0
-    assert MODE_NAMES == ("standing", "seated") and GROUP_NAMES[0] == "body"
+    assert MODE_NAMES[:2] == ("standing", "seated") and GROUP_NAMES[0] == "body"
     standing = prior.mode_pose(MODE_NAMES.index("standing"), P)[None]
     seated = prior.mode_pose(MODE_NAMES.index("seated"), P)[None]
-    for mode in (standing, seated):
+    for mode in [prior.mode_pose(m, P)[None] for m in range(len(MODE_NAMES))]:
         assert float(neutral_pull_term(mode, prior)) == pytest.approx(0.0, abs=1e-10)
         assert float(joint_limit_term(mode, prior)) == 0.0
     assert float(neutral_pull_term(low.default_params(1).pose, prior)) > 0.0  # the A-pose arms are not relaxed
@@ -375,3 +375,44 @@ def test_fit_is_deterministic_and_fits_per_frame_shapes(low):
         torch.testing.assert_close(getattr(a.params, name), getattr(b.params, name), rtol=0, atol=0)
     assert a.params.shape.shape == (2, 6) and not torch.equal(a.params.shape[0], a.params.shape[1])
     assert set(a.timings) >= {"init", "rigid", "pose", "total", "per_frame"}
+
+
+def test_smplx_prior_and_fit(tmp_path):
+    """The same anatomy on SMPL-X's joints (a synthetic SMPL-X-format model, no licensed data)."""
+    from tests.smplx_fixture import write_fake_smplx
+
+    model = load_body_model("smplx", model_path=write_fake_smplx(tmp_path))
+    prior = pose_prior_for(model)
+    P = len(model.pose_joint_names)
+    for m in range(len(MODE_NAMES)):
+        mode = prior.mode_pose(m, P)[None]
+        assert float(joint_limit_term(mode, prior)) == 0.0
+        assert float(neutral_pull_term(mode, prior)) == pytest.approx(0.0, abs=1e-9)
+    truth = model.default_params(2)
+    truth.pose[:] = prior.mode_pose(MODE_NAMES.index("standing"), P)
+    truth.global_orient[:] = torch.tensor([np.pi, 0.0, 0.0])  # y up -> the camera's y down
+    truth.transl[:] = torch.tensor([[0.1, 0.2, 3.0], [-0.2, 0.0, 3.5]])
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    with torch.no_grad():
+        kp3 = model(truth).keypoints.double().numpy()
+    uv = cv2.projectPoints(kp3.reshape(-1, 3), np.zeros(3), np.zeros(3), K, None)[0].reshape(2, -1, 2)
+    kp = np.concatenate([uv, np.full((2, 25, 1), 0.9)], -1)
+    res = fit_stage1(kp, K, None, (WIDTH, HEIGHT), model, dataclasses.replace(FAST, optimize_shape=False))
+    assert np.all(res.reprojection_px < 1.0)
+    torch.testing.assert_close(res.params.transl, truth.transl, atol=0.05, rtol=0)
+
+
+def test_fixed_shape_cache_changes_nothing(low):
+    """The rest-geometry cache used while a shared shape is held gives the model's own output."""
+    from mcd.stages.stage1 import _fixed_shape
+
+    p = synthetic_view(["seated", "lying"], seed=9).params.to(torch.float32)
+    with torch.no_grad():
+        plain = low(p)
+        with _fixed_shape(low, p.shape[:1]):
+            cached = low(p)
+            other = low(p.replace(shape=torch.full_like(p.shape, 0.3)))  # a different shape: not cached
+        expected_other = low(p.replace(shape=torch.full_like(p.shape, 0.3)))
+    torch.testing.assert_close(cached.vertices, plain.vertices, rtol=0, atol=1e-6)
+    torch.testing.assert_close(other.vertices, expected_other.vertices, rtol=0, atol=0)
+    assert "get_rest_model" not in vars(low.anny)  # the model is left as it was

@@ -2,20 +2,32 @@
 
 POSA (the paper's estimator) is a learned cVAE whose weights are licensed; this one needs
 no weights. A body rests on the regions that are lowest along gravity and face along it,
-and which regions those are depends on the posture:
+and which regions those are depends on the posture. Four rules, each a posture weight
+times a template times a test on the posed body:
 
-* feet on the floor (every posture): sole and foot vertices facing down, within
-  ``floor_band`` of the body's lowest point;
-* sitting (thighs nearer horizontal than vertical, torso not lying): gluteus and
-  thigh vertices facing down, within ``seat_band`` of the lowest gluteus point (the seat,
-  into which a soft cushion lets the buttocks sink);
-* leaning back (sitting with the back tilted toward gravity): back and gluteus vertices
-  facing backwards, within ``back_band`` of the body's most posterior point (the backrest);
-* lying (torso within 60 degrees of horizontal): any vertex facing down within
-  ``lying_band`` of the body's lowest point (the side facing gravity).
+* feet on the floor (standing, and sitting unless ``seated_feet`` = 0): the soles;
+* sitting (thighs nearer horizontal than vertical, torso not lying): gluteus and back of
+  the thighs on the seat;
+* leaning back (sitting with the back tilted toward gravity by more than asin(lean_sin)):
+  back and gluteus against the backrest;
+* lying (torso within 60 degrees of horizontal): the back, buttocks and back of the thighs
+  where level with the trunk's lowest point (legs hanging over an edge drop out).
 
-Posture weights and the tests are smooth (logistic), so the probabilities are graded
-near the decision boundaries: probability = max over the rules of weight * test.
+A template is where that support touches the body in the prior's neutral pose
+(:mod:`mcd.stages.priors`: standing for the feet and lying, seated for seat and back):
+vertices facing the support within ``floor_band`` / ``seat_band`` / ``back_band`` /
+``lying_band`` of its extreme point. Templates are anatomical, so they survive the pose
+errors of a Stage-1 body; the test on the posed body (the same facing test, within
+``gate_band`` of the support level) removes template vertices a limb has lifted away.
+Posture weights and tests are logistic, so probabilities are graded near the decision
+boundaries: probability = max over the rules.
+
+The defaults were chosen on six generated sequences (sofa, beanbag, bed; sit down, seated
+shift, lie down) against their ground truth (vertices within 1 cm of the deformed scene) on
+the frames where the furniture supports the body: precision 0.49 / recall 0.57 on Stage-1
+bodies, 0.44 / 0.64 on the ground-truth bodies (the target is 0.6 / 0.6). The ground-truth
+sets are small (30-200 of 13,718 vertices), and whether seated feet reach the floor is not
+visible in the body alone; ``seated_feet`` = 0 trades recall for precision.
 
 Shapes: B batch (frames), V body vertices.
 """
@@ -34,7 +46,7 @@ from mcd.geometry.mesh import vertex_normals
 class GeometricContactConfig:
     """Settings of :class:`GeometricContactEstimator` (lengths in m, cosines unitless).
 
-    floor_band, seat_band, back_band, lying_band: height of the contact band of each rule.
+    floor_band, seat_band, back_band, lying_band: depth of each rule's template band (m).
     band_softness: logistic width of the band edges (m).
     facing_cos: a vertex faces the support when the cosine between its normal and the support
         direction exceeds this; facing_softness: logistic width of that test.
@@ -42,25 +54,33 @@ class GeometricContactConfig:
     lying_torso_cos: the torso counts as lying when |cos(torso, vertical)| is below this.
     lean_sin: the back counts as leaning when it tilts toward gravity by more than asin(this).
     posture_softness: logistic width of the posture tests (cosine units).
+    gate_band: a template vertex counts only where the posed body has it this close to the level of
+        its rule's support (m), so that a raised limb drops out.
+    seated_feet: weight of the feet rule while sitting (1: a seated body's lowest feet touch the
+        floor; 0: only a standing body's do).
     """
 
-    floor_band: float = 0.03
-    seat_band: float = 0.06
-    back_band: float = 0.04
-    lying_band: float = 0.06
+    floor_band: float = 0.003
+    seat_band: float = 0.03
+    back_band: float = 0.02
+    lying_band: float = 0.05
     band_softness: float = 0.008
     facing_cos: float = 0.3
     facing_softness: float = 0.08
     seated_thigh_cos: float = 0.6
     lying_torso_cos: float = 0.5
-    lean_sin: float = 0.2
+    lean_sin: float = 0.4
     posture_softness: float = 0.05
+    seated_feet: float = 1.0
+    gate_band: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("floor_band", "seat_band", "back_band", "lying_band", "band_softness", "facing_softness",
+        for name in ("floor_band", "seat_band", "back_band", "lying_band", "gate_band", "band_softness", "facing_softness",
                      "posture_softness"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"GeometricContactConfig.{name}: expected > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.seated_feet <= 1.0:
+            raise ValueError(f"GeometricContactConfig.seated_feet: expected in [0, 1], got {self.seated_feet}")
         for name in ("facing_cos", "seated_thigh_cos", "lying_torso_cos", "lean_sin"):
             if not -1.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"GeometricContactConfig.{name}: expected in (-1, 1), got {getattr(self, name)}")
@@ -77,10 +97,16 @@ def _long_axis(points: torch.Tensor) -> torch.Tensor:
     return torch.linalg.eigh(cov.double())[1][..., -1].to(points.dtype)
 
 
+def _sigmoid(x: torch.Tensor, width: float) -> torch.Tensor:
+    return torch.sigmoid(x / width)
+
+
 class GeometricContactEstimator(ContactEstimator):
     """Rule-based contacts of a body model's posed meshes (see the module docstring)."""
 
     def __init__(self, body_model: BodyModel, config: GeometricContactConfig | None = None):
+        from mcd.stages.priors import MODE_NAMES, pose_prior_for
+
         self.config = config or GeometricContactConfig()
         if not isinstance(self.config, GeometricContactConfig):
             raise TypeError(f"config: expected a GeometricContactConfig, got {type(self.config).__name__}")
@@ -94,46 +120,92 @@ class GeometricContactEstimator(ContactEstimator):
         self.seat = mask("gluteus", "thigh_left", "thigh_right")
         self.gluteus = mask("gluteus")
         self.back = mask("back", "gluteus")
+        self.trunk = mask("back", "gluteus", "torso_front")
+        self.lying_parts = [mask(p) for p in ("back", "gluteus", "thigh_left", "thigh_right")]
         self.torso_back, self.torso_front = mask("back"), mask("torso_front")
         self.head = mask("head")
         self.thighs = (mask("thigh_left"), mask("thigh_right"))
+        # Templates: where each support touches the body in the prior's neutral poses.
+        prior = pose_prior_for(body_model)
+        P = len(body_model.pose_joint_names)
+        poses = torch.stack([prior.mode_pose(MODE_NAMES.index(m), P) for m in ("standing", "seated")])
+        with torch.no_grad():
+            rest = body_model(body_model.default_params(2).replace(pose=poses.to(body_model.dtype))).vertices.double()
+        up = _unit(rest[0, self.head].mean(0) - rest[0, self.feet].mean(0))
+        self.templates = self._rules(rest, -up.expand(2, 3), gates=None)
 
-    def estimate(self, body, gravity_dir) -> torch.Tensor:
-        """(B, V) contact probabilities of posed bodies; ``gravity_dir`` (3,) in their frame."""
-        v = body_vertices(body, self.num_vertices)
-        g = unit_gravity(gravity_dir, v.dtype)
+    def _rules(self, v: torch.Tensor, g: torch.Tensor, gates) -> dict[str, torch.Tensor]:
+        """Per rule (feet, seat, back, lying) the (B, V) test of vertices (B, V, 3) under gravity (B, 3).
+
+        gates: None to compute the tight tests of the templates, else the posture weights; then
+        every test is loosened (``gate_band``) and multiplied by its template.
+        """
         c = self.config
+        sig = _sigmoid
         n = vertex_normals(v, self.faces)
-        up = -g
-        height = v @ up  # (B, V)
-        down = n @ g  # cosine between the normal and gravity
-
-        def sig(x, width):
-            return torch.sigmoid(x / width)
-
-        def centre(m):
-            return v[:, m].mean(1)
+        height = -torch.einsum("bvd,bd->bv", v, g)
+        down = torch.einsum("bvd,bd->bv", n, g)
 
         def band(h, base, width):
             return sig(width - (h - base), c.band_softness)
 
-        torso = _unit(centre(self.head) - centre(self.gluteus))
-        lying = sig(c.lying_torso_cos - (torso @ up).abs(), c.posture_softness)
-        thigh_cos = torch.stack([(_long_axis(v[:, t]) @ up).abs() for t in self.thighs])
-        seated = sig(c.seated_thigh_cos - thigh_cos, c.posture_softness).amax(0) * (1 - lying)
-        # The back's outward direction: from the chest to the back, square to the torso axis.
-        posterior = centre(self.torso_back) - centre(self.torso_front)
-        posterior = _unit(posterior - (posterior * torso).sum(-1, keepdim=True) * torso)
-        leaning = sig((posterior @ g) - c.lean_sin, c.posture_softness) * seated
+        def width(tight):
+            return tight if gates is None else c.gate_band
 
         facing_down = sig(down - c.facing_cos, c.facing_softness)
         lowest = height.amin(1, keepdim=True)
-        feet = self.feet * facing_down * band(height, lowest, c.floor_band)
-        seat_level = height[:, self.gluteus].amin(1, keepdim=True)
-        seat = self.seat * facing_down * band(height, seat_level, c.seat_band) * seated[:, None]
+        feet = self.feet * facing_down * band(height, lowest, width(c.floor_band))
+        seat_level = height[:, self.seat].amin(1, keepdim=True)
+        seat = self.seat * facing_down * band(height, seat_level, width(c.seat_band))
+        _, posterior = self._torso_axes(v)
         depth = torch.einsum("bvd,bd->bv", v, posterior)
         back_level = depth[:, self.back].amax(1, keepdim=True)
         facing_back = sig(torch.einsum("bvd,bd->bv", n, posterior) - c.facing_cos, c.facing_softness)
-        back = self.back * facing_back * band(-depth, -back_level, c.back_band) * leaning[:, None]
-        lying_rule = facing_down * band(height, lowest, c.lying_band) * lying[:, None]
-        return torch.stack([feet, seat, back, lying_rule]).amax(0).float()
+        back = self.back * facing_back * band(-depth, -back_level, width(c.back_band))
+        if gates is None:
+            # Lying on the back: the standing pose with gravity along its posterior direction.
+            # Each resting part (upper back, buttocks, thighs) touches at its own lowest region.
+            lh = -torch.einsum("bvd,bd->bv", v, posterior)
+            ld = sig(torch.einsum("bvd,bd->bv", n, posterior) - c.facing_cos, c.facing_softness)
+            lying = torch.zeros_like(lh)
+            for part in self.lying_parts:
+                lying = torch.maximum(lying, part * ld * band(lh, lh[:, part].amin(1, keepdim=True), c.lying_band))
+            return {"feet": feet[0], "seat": seat[1], "back": back[1], "lying": lying[0]}
+        trunk_level = height[:, self.trunk].amin(1, keepdim=True)
+        # Lying: the support is under the trunk; legs hanging over an edge reach below it.
+        level = sig(c.gate_band + (height - trunk_level), c.band_softness) * band(height, trunk_level, c.gate_band)
+        lying = facing_down * level
+        t = self.templates
+        return {"feet": feet * t["feet"] * gates["feet"][:, None], "seat": seat * t["seat"] * gates["seat"][:, None],
+                "back": back * t["back"] * gates["back"][:, None],
+                "lying": lying * t["lying"] * gates["lying"][:, None]}
+
+    def _torso_axes(self, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3) unit torso axis (buttocks -> head) and posterior direction of (B, V, 3) bodies.
+
+        The posterior direction goes from the chest to the back, square to the torso axis.
+        """
+        torso = _unit(v[:, self.head].mean(1) - v[:, self.gluteus].mean(1))
+        posterior = v[:, self.torso_back].mean(1) - v[:, self.torso_front].mean(1)
+        return torso, _unit(posterior - (posterior * torso).sum(-1, keepdim=True) * torso)
+
+    def postures(self, v: torch.Tensor, g: torch.Tensor) -> dict[str, torch.Tensor]:
+        """(B,) weights of the rules' postures for vertices (B, V, 3) under unit gravity (3,)."""
+        c = self.config
+        sig = _sigmoid
+        up = -g
+        torso, posterior = self._torso_axes(v)
+        lying = sig(c.lying_torso_cos - (torso @ up).abs(), c.posture_softness)
+        thigh_cos = torch.stack([(_long_axis(v[:, t]) @ up).abs() for t in self.thighs])
+        seated = sig(c.seated_thigh_cos - thigh_cos, c.posture_softness).amax(0) * (1 - lying)
+        leaning = sig((posterior @ g) - c.lean_sin, c.posture_softness) * seated
+        standing = (1 - seated) * (1 - lying)
+        return {"feet": torch.maximum(standing, seated * c.seated_feet), "seat": seated, "back": leaning,
+                "lying": lying}
+
+    def estimate(self, body, gravity_dir) -> torch.Tensor:
+        """(B, V) contact probabilities of posed bodies; ``gravity_dir`` (3,) in their frame."""
+        v = body_vertices(body, self.num_vertices).double()
+        g = unit_gravity(gravity_dir, v.dtype)
+        rules = self._rules(v, g.expand(len(v), 3), self.postures(v, g))
+        return torch.stack(list(rules.values())).amax(0).float()

@@ -56,18 +56,22 @@ class Stage1Config:
     joint_limit_weight: weight of the joint-limit box penalty (all anneal steps).
     camera_iterations: L-BFGS iterations of the rigid step (orientation + translation per start hypothesis).
     rigid_rotation_weight: pull of the rigid step's orientation toward its start (px^2 per rad^2).
-    retry_factor: a frame whose final energy exceeds this times the sequence's median, and whose
-        other yaw sign was not tried, is refitted from it (shape held); the lower energy is kept.
-    hypothesis_steps: anneal steps run on every start hypothesis of a frame (standing / seated legs,
-        both yaw signs when the shoulders are nearly aligned) before only its lowest energy goes on.
+    retry_factor: a frame whose final energy exceeds this times the sequence's median is refitted
+        once from its best orientation not yet tried (shape held); the lower energy is kept.
+    hypothesis_steps: anneal steps run on every start of a frame (each neutral mode as the starting
+        pose, and the orientations its 2D cannot rule out) before only its lowest energy goes on.
     anneal: the pose steps, strong prior to weak.
     shape_iterations: L-BFGS iterations on a shared shape after each pose step (frames held fixed).
-    flip_threshold: when the image shoulder (and hip) separation, relative to what a body facing the
-        camera would show, is below this, both orientations are fitted and the better is kept.
+    flip_threshold: when the image shoulder (and hip) width relative to what a body facing the camera
+        would show is below this, both yaw signs are fitted and the better kept; likewise the pitch
+        signs when the image torso length relative to the model's is below it.
     lbfgs_history: L-BFGS history size.
     fit_resolution: Anny topology used inside the fit ("low" is about 6x faster; the parameters are the same).
     default_depth_m: depth of a frame whose torso gives no depth cue and no other frame does either.
     poor_fit_px: frames whose mean reprojection error exceeds this are flagged "poor_fit".
+    torch_threads: torch intra-op threads during the fit (restored afterwards); None leaves torch's
+        setting. The fit's tensors are small: on a shared 2-core machine 2 threads ran 14x slower
+        than 1 (benchmarks/bench_stage1.py).
     """
 
     rho_px: float = 100.0
@@ -87,6 +91,7 @@ class Stage1Config:
     fit_resolution: str = "low"
     default_depth_m: float = 3.0
     poor_fit_px: float = 25.0
+    torch_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if not self.rho_px > 0:
@@ -112,6 +117,9 @@ class Stage1Config:
         for name in ("camera_iterations", "shape_iterations", "lbfgs_history", "hypothesis_steps"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"Stage1Config.{name}: expected a positive integer, got {getattr(self, name)}")
+        if self.torch_threads is not None and (int(self.torch_threads) != self.torch_threads
+                                               or self.torch_threads < 1):
+            raise ValueError(f"Stage1Config.torch_threads: expected None or a positive integer, got {self.torch_threads}")
         if not self.flip_threshold >= 0:
             raise ValueError(f"Stage1Config.flip_threshold: expected >= 0, got {self.flip_threshold}")
 

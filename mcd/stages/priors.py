@@ -14,11 +14,13 @@ in that frame as a_j = F_j r_j (radians). Two terms use a_j:
   zero inside an anatomical box per joint;
 * weak pull toward the nearest neutral pose: min_m sum_j sum_c w_jc (a_jc - mu_mjc)^2,
   the minimum taken per joint group (each leg on its own, the rest of the body),
-  over two relaxed modes: "standing" (legs straight, arms hanging at the sides:
-  shoulder (-0.2, 0.55, 0) from Anny's A-pose) and "seated" (hips and knees flexed
-  1.5 rad, arms a little forward (-0.4, 0.55, 0), elbows bent 0.3 rad more). A pull
-  toward one pose alone would fight every seated frame; the modes play the role of a
-  mixture prior's components, and every other joint's mode is its rest pose.
+  over three relaxed modes: "standing" (legs straight, arms hanging at the sides:
+  shoulder (-0.2, 0.55, 0) from Anny's A-pose), "seated" (hips and knees flexed
+  1.5 rad, arms a little forward (-0.4, 0.55, 0), elbows bent 0.3 rad more) and
+  "knees_bent" (hips straight, knees flexed 1.4 rad: kneeling, or lying on a bed
+  with the lower legs over its edge). A pull toward one pose alone would fight every
+  seated frame; the modes play the role of a mixture prior's components, and every
+  other joint's mode is its rest pose. Stage 1 also starts each frame from each mode.
 
 The rotation-vector box is the small-angle reading of flexion / abduction / twist
 angles; its bounds are generous so that seated, leaning and lying poses stay
@@ -111,8 +113,10 @@ _ANNY_TO_SMPLX = {
 _ANNY_TO_SMPLX_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 #: SMPL-X joints standing for several Anny bones: 3 spine joints for 5 bones, neck and head for 4.
 _SMPLX_CHAIN_SCALE = {"spine05": 5 / 3, "spine03": 5 / 3, "spine01": 5 / 3, "neck01": 2.0, "head": 2.0}
-#: SMPL-X rests in a T-pose: the arm is raised 0.84 rad further than Anny's A-pose.
+#: SMPL-X rests in a T-pose: the arm is raised 0.84 rad further than Anny's A-pose, and the
+#: elbow is straight where Anny's rest bends it by 0.73 rad.
 _SMPLX_SHOULDER_SHIFT = 0.84
+_ANNY_REST_ELBOW = 0.73
 
 
 @dataclass
@@ -157,7 +161,8 @@ class PosePrior:
 
 @dataclass
 class _Row:
-    """One prior joint: its model name, Anny name, frame (3, 3), bounds and pull (3,), straight flexion."""
+    """One prior joint: its model name, Anny name, frame (3, 3), bounds and pull (3,), straight flexion,
+    and the offset (3,) of Anny's rest pose in this model's components (left-side values)."""
 
     name: str
     anny_name: str
@@ -166,6 +171,7 @@ class _Row:
     upper: np.ndarray
     pull: np.ndarray
     straight: float | None
+    offset: np.ndarray
 
 
 def _mirror_name(name: str) -> str:
@@ -201,7 +207,7 @@ def _assemble(model: BodyModel, rows: list[_Row]) -> PosePrior:
     for m, mode in enumerate(MODE_NAMES):
         for j, r in enumerate(rows):
             left = r.anny_name[:-2] + ".L" if r.anny_name.endswith(".R") else r.anny_name
-            target = np.array(_MODES[mode].get(left, (0.0, 0.0, 0.0)))
+            target = np.array(_MODES[mode].get(left, (0.0, 0.0, 0.0))) + r.offset
             modes[m, j] = _mirror(target) if r.anny_name.endswith(".R") else target
     groups = [next((g for g, bones in _GROUPS.items() if r.anny_name in bones), "body") for r in rows]
     hinge_rows = [j for j, r in enumerate(rows) if r.straight is not None]
@@ -223,13 +229,16 @@ def _assemble(model: BodyModel, rows: list[_Row]) -> PosePrior:
     )
 
 
-def _table_rows(joint_frame, rename, shoulder_shift: float = 0.0) -> list[_Row]:
+def _table_rows(joint_frame, rename, rest_offsets: dict[str, np.ndarray] | None = None) -> list[_Row]:
     """Expand the left/centre table to both sides.
 
     joint_frame(anny_name) -> ((3, 3) frame, rest flexion or None); rename(anny_name) -> (model joint
     name, chain scale) or None for a bone the model lacks; the scale widens the bounds and divides the
-    pull of a joint that stands for several Anny bones of a chain (spine, neck).
+    pull of a joint that stands for several Anny bones of a chain (spine, neck). rest_offsets: Anny
+    bone (left side, no suffix) -> (3,) components of Anny's rest pose in the model's rest (the
+    bounds and modes move by them).
     """
+    rest_offsets = rest_offsets or {}
     rows = []
     for left_name, lower, upper, pull in _ANNY_TABLE:
         for name in dict.fromkeys((left_name, _mirror_name(left_name))):
@@ -241,14 +250,14 @@ def _table_rows(joint_frame, rename, shoulder_shift: float = 0.0) -> list[_Row]:
             hinge = lower == "hinge"
             lo = np.array([-rest_flex - 0.1, -0.25, -0.6]) if hinge else np.array(lower, dtype=float)
             hi = np.array(upper, dtype=float) - (np.array([rest_flex, 0.0, 0.0]) if hinge else 0.0)
-            if name.startswith("upperarm01"):
-                lo[1] += shoulder_shift
-                hi[1] += shoulder_shift
+            offset = np.asarray(rest_offsets.get(name.split(".")[0], np.zeros(3)), dtype=float)
+            if not hinge:  # a hinge's bounds already come from the model's own rest flexion
+                lo, hi = lo + offset, hi + offset
             if name.endswith(".R"):
                 lo, hi = np.minimum(_mirror(lo), _mirror(hi)), np.maximum(_mirror(lo), _mirror(hi))
             straight = -(rest_flex or 0.0) if name.startswith(("lowerleg01", "lowerarm01")) else None
             rows.append(_Row(model_name, name, frame, scale * lo, scale * hi, np.array(pull, dtype=float) / scale,
-                             straight))
+                             straight, offset))
     return rows
 
 
@@ -289,7 +298,9 @@ def smplx_pose_prior(model: BodyModel) -> PosePrior:
             return np.stack([flex, np.cross(flex, fore), fore]), 0.0
         return _ANNY_TO_SMPLX_AXES.T, (0.0 if name.startswith("lowerleg01") else None)
 
-    return _assemble(model, _table_rows(joint_frame, rename, shoulder_shift=_SMPLX_SHOULDER_SHIFT))
+    offsets = {"upperarm01": np.array([0.0, _SMPLX_SHOULDER_SHIFT, 0.0]),
+               "lowerarm01": np.array([_ANNY_REST_ELBOW, 0.0, 0.0])}
+    return _assemble(model, _table_rows(joint_frame, rename, offsets))
 
 
 def pose_prior_for(model: BodyModel) -> PosePrior:

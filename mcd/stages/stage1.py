@@ -10,19 +10,22 @@ Steps:
    torso length over image length, the least foreshortened of neck-mid-hip,
    shoulder-hip and shoulder/hip widths), the in-plane roll from the mid-hip ->
    neck direction, the yaw +-psi with cos(psi) the image shoulder/hip width over
-   that of a body facing the camera (the sign, the depth order of the shoulders,
-   is what 2D cannot tell), and each leg standing or seated (the prior's modes).
-2. Rigid step: orientation and translation of every hypothesis with its pose held
-   (arms left out), then per frame the best standing-legs and best seated-legs
-   hypotheses of the better yaw sign go on; frames whose shoulders are nearly
-   aligned in the image also keep both of the other yaw sign (the orientation
-   flip, SMPLify's "try both orientations").
+   that of a body facing the camera, the pitch +-phi with cos(phi) the image torso
+   length over the model's (the signs, which end is nearer the camera, are what 2D
+   cannot tell), and the starting pose, one of the prior's modes (standing, seated,
+   knees bent).
+2. Rigid step: orientation and translation of every hypothesis on the torso and
+   head keypoints with its pose held. The orientation that fits best goes on with
+   every starting pose; so do the other yaw signs of frames whose shoulders are
+   nearly aligned in the image and the other pitch signs of frames whose torso is
+   strongly foreshortened (the orientation flip: SMPLify tries both orientations
+   when the shoulders are nearly aligned).
 3. Pose steps (``Stage1Config.anneal``): orientation, translation, body joints
    (hands, toes, face at rest) and shape with the prior weights annealed from
    strong to weak; L-BFGS with a strong-Wolfe line search. After
    ``hypothesis_steps`` steps each frame keeps its lowest-energy start ("flipped"
-   when that is the other yaw sign). A frame that ends far above the sequence's
-   median energy is refitted once from the other yaw sign.
+   when that is another orientation). A frame that ends far above the sequence's
+   median energy is refitted once from its best orientation not yet tried.
 4. Frames without usable keypoints are skipped and filled from their neighbours
    (rotations slerped); no value is NaN.
 
@@ -60,10 +63,10 @@ from mcd.tolerances import EPS_LENGTH
 
 #: Frame flags of :class:`Stage1Result`.
 FLAG_NO_KEYPOINTS = "no_keypoints"  # no usable keypoint: skipped, parameters filled from neighbours
-FLAG_FLIPPED = "flipped"  # the orientation flip was tried and the turned body fitted better
-FLAG_FLIP_TRIED = "flip_tried"  # shoulders nearly aligned: both orientations were fitted
+FLAG_FLIPPED = "flipped"  # another orientation than the best rigid fit's won (flip or retry)
+FLAG_FLIP_TRIED = "flip_tried"  # shoulders nearly aligned or torso foreshortened: several orientations fitted
 FLAG_DEPTH_FALLBACK = "depth_fallback"  # no torso length visible: depth taken from the other frames
-FLAG_RETRIED = "retried"  # energy far above the sequence's median: refitted from the other yaw sign
+FLAG_RETRIED = "retried"  # energy far above the sequence's median: refitted from an untried orientation
 FLAG_DIVERGED = "diverged"  # an optimisation step gave non-finite values; that step was undone
 FLAG_POOR_FIT = "poor_fit"  # mean reprojection error above ``Stage1Config.poor_fit_px``
 
@@ -195,7 +198,7 @@ class _Hypotheses:
     o = 2 * yaw + pitch: the signs of +-psi about the body's up axis (psi from the image
     shoulder/hip width, 0 when facing squarely) and of +-phi about its left axis (phi from the
     image torso length: the torso leaning toward or away from the camera); m: the starting pose,
-    a neutral mode of the prior (``priors.MODE_NAMES``: standing, seated).
+    a neutral mode of the prior (``priors.MODE_NAMES``).
     R0: (n * 4 * M, 3, 3) canonical -> camera rotation; t0: (n * 4 * M, 3) translation.
     frame, orient, mode: (n * 4 * M,) indices. yaw_ambiguous, pitch_ambiguous: (n,) bool, the
     sign is a guess (shoulders nearly aligned / torso strongly foreshortened); depth_fallback: (n,).
@@ -588,6 +591,18 @@ class _Problem:
 
 
 @contextlib.contextmanager
+def _torch_threads(n: int | None):
+    """Run the block with ``n`` torch intra-op threads (None: unchanged), restoring the setting."""
+    before = torch.get_num_threads()
+    if n is not None:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+@contextlib.contextmanager
 def _fixed_shape(model: BodyModel, shape: torch.Tensor):
     """Within the block, Anny's rest geometry for the (1, S) ``shape`` is computed once.
 
@@ -959,7 +974,8 @@ def fit_stage1(
     else:
         kp_fit = torch.as_tensor(np.where(usable[fitted, :, None], kp_np[fitted], 0.0), dtype=dt)
         shape_fit = shape0[fitted] if cfg.shape_mode == "per_frame" else shape0
-        result = _fit_frames(model, prior, free, kp_fit, usable[fitted], K_t, dist_t, shape_fit, axes, cfg)
+        with _torch_threads(cfg.torch_threads):
+            result = _fit_frames(model, prior, free, kp_fit, usable[fitted], K_t, dist_t, shape_fit, axes, cfg)
         timings.update(result.timings)
         rows = result.rows
         for i, t in enumerate(fitted):
