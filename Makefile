@@ -9,6 +9,9 @@ STAMP_APT  := $(VENV)/.apt-ok
 STAMP_DEPS := $(VENV)/.deps-ok
 STAMP_ANNY := $(VENV)/.anny-ok
 export MUJOCO_GL ?= osmesa
+# One thread per process: the regression baseline was recorded so, and on 2 cores the
+# fits run faster single-threaded.
+export OMP_NUM_THREADS ?= 1
 export PYOPENGL_PLATFORM ?= osmesa
 
 .PHONY: setup test test-fast demo bench clean
@@ -36,6 +39,7 @@ $(STAMP_ANNY): $(STAMP_DEPS)
 
 test: setup
 	@$(BIN)/python -m pytest -q
+	@$(BIN)/mcd regress
 
 test-fast: setup
 	@$(BIN)/python -m pytest -q -m 'not slow and not benchmark'

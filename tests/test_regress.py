@@ -25,11 +25,9 @@ def report(**rows):
 
 
 def worsened(row, metric, fraction):
-    """``row`` with ``metric`` worse by ``fraction`` (of 100 - value for the non-collision score)."""
+    """``row`` with ``metric`` worse by ``fraction`` of its value."""
     out = dict(row)
-    if metric == "non_collision_pct":
-        out[metric] = 100.0 - (100.0 - row[metric]) * (1 + fraction)
-    elif METRIC_RULES[metric][0] == "higher":
+    if METRIC_RULES[metric][0] == "higher":
         out[metric] = row[metric] * (1 - fraction)
     else:
         out[metric] = row[metric] * (1 + fraction)
@@ -64,8 +62,8 @@ def test_five_percent_better_everywhere_passes_and_is_reported_better():
 
 def test_tolerances_follow_the_rules():
     assert tolerance_for("pje_mm", 140.0) == pytest.approx(REGRESS_REL_TOL * 140.0)
-    assert tolerance_for("non_collision_pct", 97.6) == pytest.approx(REGRESS_REL_TOL * 2.4)
-    assert tolerance_for("non_collision_pct", 100.0) == METRIC_RULES["non_collision_pct"][1]  # the floor
+    assert tolerance_for("non_collision_pct", 97.6) == pytest.approx(REGRESS_REL_TOL * 97.6)
+    assert tolerance_for("pje_mm", 0.0) == METRIC_RULES["pje_mm"][1]  # the floor
     assert tolerance_for("failed_frames", 3) == 0.0
     with pytest.raises(ValueError, match="metric: expected one of"):
         tolerance_for("pje", 1.0)

@@ -14,9 +14,10 @@ and a direction::
 
 A metric fails when it is worse than ``value + tolerance`` (direction "lower"), ``value - tolerance``
 ("higher") or differs from ``value`` ("equal": frame counts). Tolerances are
-``max(REGRESS_REL_TOL x value, floor)``, and for the non-collision score ``REGRESS_REL_TOL x (100 - value)``
-(the collision percentage), so with the 5 % default a 10 % worsening of any headline metric (PJE,
-PA-PJE, V2V, non-collision, region deformation error) fails wherever the value is above the floor.
+``max(REGRESS_REL_TOL x value, floor)`` for every metric, the non-collision score included (relative to
+the score itself, not to the collision percentage, whose tiny values would turn float noise across CPUs
+into failures), so with the 5 % default a 10 % worsening of any headline metric (PJE, PA-PJE, V2V,
+non-collision, region deformation error) fails wherever the value is above the floor.
 A method in the baseline that the run lacks fails; a method the baseline lacks is reported as new.
 Timings are printed, not checked (shared CI machines vary too much).
 """
@@ -114,8 +115,7 @@ def tolerance_for(metric: str, value: float, rel_tol: float = REGRESS_REL_TOL) -
     direction, floor = METRIC_RULES[metric]
     if metric in _EXACT:
         return 0.0
-    scale = 100.0 - value if metric == "non_collision_pct" else abs(value)
-    return max(rel_tol * scale, floor)
+    return max(rel_tol * abs(value), floor)
 
 
 def _finite(value) -> float | None:
