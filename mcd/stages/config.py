@@ -5,7 +5,9 @@ shape (phenotype or beta units)^2. Later stages add their configs here.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
+
+from mcd.config import config_to_dict
 from typing import Any
 
 
@@ -125,27 +127,11 @@ class Stage1Config:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (tuples become lists)."""
-        d = asdict(self)
-        d["fit_joints"] = None if self.fit_joints is None else list(self.fit_joints)
-        d["anneal"] = [asdict(s) for s in self.anneal]
-        return d
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Stage1Config":
         """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        if not isinstance(d, dict):
-            raise TypeError(f"Stage1Config.from_dict: expected a dict, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"Stage1Config: unknown key(s) {unknown}; known: {sorted(known)}")
-        kw = dict(d)
-        if kw.get("fit_joints") is not None:
-            kw["fit_joints"] = tuple(kw["fit_joints"])
-        if "anneal" in kw:
-            steps = kw["anneal"]
-            if not isinstance(steps, (list, tuple)) or any(not isinstance(s, (dict, AnnealStep)) for s in steps):
-                raise ValueError("Stage1Config.anneal: expected a list of {pose_prior_weight, shape_prior_weight, "
-                                 "hyperbend_weight, iterations} dicts")
-            kw["anneal"] = tuple(s if isinstance(s, AnnealStep) else AnnealStep(**s) for s in steps)
-        return cls(**kw)
+        from mcd.stages.inputs import stage_config_from_dict
+
+        return stage_config_from_dict(cls, d)
