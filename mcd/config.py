@@ -69,6 +69,26 @@ def config_from_dict(cls: type[C], data: Any, path: str = "") -> C:
         raise
 
 
+class DictConfig:
+    """Mixin of the typed configs: ``to_dict`` for files, ``from_dict`` back (unknown keys raise)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (tuples become lists, nested configs dicts)."""
+        return config_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: Any):
+        """Inverse of :meth:`to_dict`: missing keys keep their defaults; TypeError for a non-dict,
+        ValueError naming the unknown key(s)."""
+        if not isinstance(data, dict):
+            raise TypeError(f"{cls.__name__}.from_dict: expected a dict, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown key(s) {unknown}; known: {sorted(known)}")
+        return config_from_dict(cls, data)
+
+
 def merge_config(cfg: C, overrides: dict) -> C:
     """``cfg`` with ``overrides`` (a nested dict of the same layout) applied."""
     base = config_to_dict(cfg)

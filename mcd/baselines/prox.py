@@ -30,17 +30,16 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, fields
-from typing import Any
 
 import numpy as np
 import torch
 
 from mcd.baselines.sdf import SceneSDF, exposed_points, grid_bounds_around, sdf_from_scene
 from mcd.body import BodyModel, BodyParams, load_body_model
-from mcd.config import config_to_dict
+from mcd.config import DictConfig
 from mcd.geometry import PointIndex, SurfaceIndex, check_mesh, face_normals, vertex_normals
 from mcd.io.structures import SceneMesh
-from mcd.stages.inputs import check_sequence_inputs, stage_config_from_dict
+from mcd.stages.inputs import check_sequence_inputs
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
 from mcd.stages.priors import hyperbend_term, joint_limit_term, neutral_pull_term, pose_prior_for
 from mcd.stages.terms import temporal_terms, temporal_weights
@@ -79,7 +78,7 @@ _TERMS = ("reprojection", "prior", "penetration", "contact", "temporal_transl", 
 
 # ----------------------------------------------------------------------------- config
 @dataclass(frozen=True)
-class BaselineConfig:
+class BaselineConfig(DictConfig):
     """Settings shared by the PROX and POSA baselines (weights in Stage 2's normalisation).
 
     keypoint_min_confidence: keypoints with confidence <= this are ignored (0.3, as Stage 2).
@@ -177,15 +176,6 @@ class BaselineConfig:
             raise ValueError(f"{name}.nearest: expected 'surface' or 'vertices', got {self.nearest!r}")
         if self.fit_resolution not in ("low", "full"):
             raise ValueError(f"{name}.fit_resolution: expected 'low' or 'full', got {self.fit_resolution!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict (tuples become lists)."""
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]):
-        """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        return stage_config_from_dict(cls, d)
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from mcd.config import config_to_dict
-from typing import Any
+from mcd.config import DictConfig
 
 
 @dataclass(frozen=True)
@@ -46,7 +45,7 @@ _SHAPE_MODES = ("shared", "per_frame")
 
 
 @dataclass(frozen=True)
-class Stage1Config:
+class Stage1Config(DictConfig):
     """Stage 1 (SMPLify-X style initial fit) settings.
 
     rho_px: Geman-McClure scale of the reprojection term (px).
@@ -124,14 +123,3 @@ class Stage1Config:
             raise ValueError(f"Stage1Config.torch_threads: expected None or a positive integer, got {self.torch_threads}")
         if not self.flip_threshold >= 0:
             raise ValueError(f"Stage1Config.flip_threshold: expected >= 0, got {self.flip_threshold}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict (tuples become lists)."""
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Stage1Config":
-        """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        from mcd.stages.inputs import stage_config_from_dict
-
-        return stage_config_from_dict(cls, d)

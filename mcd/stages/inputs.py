@@ -1,38 +1,18 @@
-"""Input checks shared by the sequence fits (Stage 2, the PROX/POSA baselines) and their configs.
+"""Input checks shared by the sequence fits (Stage 2, the PROX/POSA baselines).
 
 Shapes: T frames.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any, TypeVar
 
 import numpy as np
 import torch
 
 from mcd.body.base import BodyModel, BodyParams
-from mcd.config import config_from_dict
 from mcd.io.structures import SceneMesh
 
-__all__ = ["SequenceInputs", "as_tensor", "check_sequence_inputs", "stage_config_from_dict"]
-
-C = TypeVar("C")
-
-
-def stage_config_from_dict(cls: type[C], data: Any) -> C:
-    """``cls`` from a dict (:func:`mcd.config.config_from_dict`): missing keys keep their defaults.
-
-    Raises TypeError for a non-dict and ValueError naming the unknown key(s) ("unknown key") at the
-    top level; nested configs and tuple fields are converted by the generic function.
-    """
-    if not isinstance(data, dict):
-        raise TypeError(f"{cls.__name__}.from_dict: expected a dict, got {type(data).__name__}")
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown key(s) {unknown}; known: {sorted(known)}")
-    return config_from_dict(cls, data)
-
+__all__ = ["SequenceInputs", "as_tensor", "check_sequence_inputs"]
 
 def as_tensor(x, name: str, dtype=None) -> torch.Tensor:
     """A detached tensor of ``x`` (torch.Tensor or numpy.ndarray), converted to ``dtype`` when given."""

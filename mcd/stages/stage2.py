@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, fields
-from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -38,11 +37,11 @@ import torch
 
 from mcd.body import load_body_model
 from mcd.body.base import BodyModel, BodyParams
-from mcd.config import config_to_dict
+from mcd.config import DictConfig
 from mcd.geometry.mesh import face_normals
 from mcd.geometry.raycast import build_o3d_scene
 from mcd.io.structures import SceneMesh
-from mcd.stages.inputs import as_tensor, check_sequence_inputs, stage_config_from_dict
+from mcd.stages.inputs import as_tensor, check_sequence_inputs
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
 from mcd.stages.priors import PosePrior, joint_limit_term, neutral_pull_term, pose_prior_for, shape_prior_term
 from mcd.stages.raycast_contacts import FrameHits, RaycastConfig, SceneIndex, raycast_contacts
@@ -55,7 +54,7 @@ _TERMS = ("reprojection", "obs", "un", "temporal_transl", "temporal_orient", "te
 
 
 @dataclass(frozen=True)
-class Stage2Config:
+class Stage2Config(DictConfig):
     """Stage 2 settings; the reference implementation's values, converted to our normalisation.
 
     raycast: raycast contact estimation (:class:`RaycastConfig`).
@@ -167,15 +166,6 @@ class Stage2Config:
         if self.fit_resolution not in (None, "low", "full"):
             raise ValueError(
                 f"Stage2Config.fit_resolution: expected None, 'low' or 'full', got {self.fit_resolution!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict (tuples become lists, ``raycast`` a nested dict)."""
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Stage2Config":
-        """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        return stage_config_from_dict(cls, d)
 
 
 @dataclass

@@ -37,13 +37,12 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, fields
-from typing import Any
 
 import numpy as np
 import torch
 
 from mcd.body.base import BodyModel, BodyParams
-from mcd.config import config_to_dict
+from mcd.config import DictConfig
 from mcd.geometry.arap import ArapSolver
 from mcd.geometry.mesh import clean_mesh, face_normals, k_ring, submesh, vertex_adjacency, vertex_normals
 from mcd.geometry.nearest import PointIndex, SurfaceIndex
@@ -56,7 +55,7 @@ from mcd.stages.controls import (
     select_controls,
 )
 from mcd.stages.deformable import DeformableSegmenter, deformable_mask
-from mcd.stages.inputs import as_tensor, stage_config_from_dict
+from mcd.stages.inputs import as_tensor
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
 from mcd.stages.priors import joint_limit_term, neutral_pull_term, pose_prior_for, shape_prior_term
 from mcd.stages.raycast_contacts import FrameHits
@@ -72,7 +71,7 @@ TERMS = ("reprojection", "obs", "un", "pen", "temporal_transl", "temporal_orient
 
 
 @dataclass(frozen=True)
-class Stage3Config:
+class Stage3Config(DictConfig):
     """Stage 3 settings (reference values where the reference has one).
 
     iterations, lr: Adam on translation, orientation and pose: 30 iterations at 5e-4 (reference).
@@ -172,15 +171,6 @@ class Stage3Config:
         if self.control_target not in ("normal", "body_vertex"):
             raise ValueError(
                 f"Stage3Config.control_target: expected 'normal' or 'body_vertex', got {self.control_target!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict."""
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Stage3Config":
-        """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
-        return stage_config_from_dict(cls, d)
 
 
 @dataclass
