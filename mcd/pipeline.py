@@ -117,6 +117,7 @@ class MethodOutput:
     losses: T dicts; stage_seconds: {stage: seconds for the whole sequence};
     scene_vertices: (T, N, 3) deformed scene in the camera frame, or None;
     body_contacts: (T, V) bool contact labels, or None.
+    hits: the Stage-2 raycast hits (``mcd.stages.raycast_contacts.FrameHits`` per frame), or None.
     """
 
     params: BodyParams
@@ -125,6 +126,7 @@ class MethodOutput:
     stage_seconds: dict[str, float]
     scene_vertices: np.ndarray | None = None
     body_contacts: np.ndarray | None = None
+    hits: list | None = None
 
 
 def _stage1(inputs: FitInputs, cfg: FitConfig) -> Stage1Result:
@@ -172,6 +174,7 @@ def _stage2_output(s1: Stage1Result, s2: Stage2Result, probs: np.ndarray) -> Met
         out.losses[t].update({f"stage2_{k}": float(v[t]) for k, v in s2.losses.items()})
     out.stage_seconds["stage2"] = float(s2.timings.total)
     out.body_contacts = contact_labels(probs)
+    out.hits = s2.hits
     return out
 
 
@@ -272,8 +275,13 @@ def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> Me
     for name, value in (("params.pose", out.params.pose), ("params.transl", out.params.transl)):
         if not torch.isfinite(value).all():
             raise FloatingPointError(f"{method} on {seq.name}: non-finite {name} in the output")
+    hits = {}
+    if out.hits is not None:
+        hits = {"hit_points": np.concatenate([h.points for h in out.hits]).reshape(-1, 3),
+                "hit_frames": np.concatenate([np.full(h.n_hits, t) for t, h in enumerate(out.hits)]).astype(np.int32),
+                "hit_vertex_ids": np.concatenate([h.vertex_ids for h in out.hits]).astype(np.int32)}
     return MethodResult(
         method=method, sequence=seq.name, body=_params_to_np(inputs.body_model, out.params),
         diagnostics=diagnostics, config={"method": method, **config_to_dict(cfg)}, seed=cfg.seed,
         package_versions=package_versions(), scene_vertices=out.scene_vertices, coord_frame="camera",
-        body_contacts=out.body_contacts)
+        body_contacts=out.body_contacts, **hits)

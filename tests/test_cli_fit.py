@@ -34,6 +34,10 @@ def test_fit_and_evaluate_smplifyx_end_to_end(dataset, tmp_path):
     assert row["pa_pje_mm"] <= row["pje_mm"]
     assert 0.0 <= row["non_collision_pct"] <= 100.0
     assert report["undeformed"]["deform_err_mm"] < 1e-3  # GT scene stored as float32
+    # Resuming into a folder of another method's results is refused, the results kept.
+    before = (out / "seated" / "body_params.npz").read_bytes()
+    assert main(["fit", str(dataset), "--method", "mcd_s1s2", "--out", str(out)]) == 2
+    assert (out / "seated" / "body_params.npz").read_bytes() == before
 
 
 def test_fit_rejects_an_unknown_config_key(dataset, tmp_path):

@@ -498,3 +498,22 @@ def test_results_round_trip_keeps_body_contacts(tmp_path):
                        diagnostics=[{"flags": [], "losses": {}, "timings_s": {}}] * T, body_contacts=contacts)
     back = read_results(write_results(tmp_path, res))
     np.testing.assert_array_equal(back.body_contacts, contacts)
+
+
+def test_results_scene_hits_round_trip_and_errors(tmp_path):
+    res = make_result()
+    res.hit_points = np.array([[0.0, 0.1, 2.0], [0.2, 0.1, 2.1], [0.1, 0.0, 2.2]], np.float32)
+    res.hit_frames = np.array([0, 0, 2], np.int32)
+    res.hit_vertex_ids = np.array([4, 9, 4], np.int32)
+    back = rs.read_results(rs.write_results(tmp_path / "a", res))
+    assert_same_arrays(res, back, ["hit_points", "hit_frames", "hit_vertex_ids"])
+    res.hit_frames = np.array([0, 0, T], np.int32)
+    with pytest.raises(DatasetFormatError, match=r"field 'hit_frames': expected indices in \[0, 3\)"):
+        rs.write_results(tmp_path / "b", res)
+    res.hit_frames = None
+    with pytest.raises(DatasetFormatError, match=r"field 'hit_frames': expected present together with"):
+        rs.write_results(tmp_path / "b", res)
+    # Results written before the hits existed have no has_scene_hits key and read without hits.
+    out = rs.write_results(tmp_path / "c", make_result())
+    rewrite_json(out / "result.json", lambda d: d.pop("has_scene_hits"))
+    assert rs.read_results(out).hit_points is None

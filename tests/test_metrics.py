@@ -100,3 +100,17 @@ def test_shape_errors():
         m.pje(np.zeros((2, 5, 3)), np.zeros((2, 6, 3)))
     with pytest.raises(ValueError, match="non-finite"):
         m.v2v(np.full((1, 3, 3), np.nan), np.zeros((1, 3, 3)))
+
+
+def test_hit_error_is_the_distance_to_the_frames_ground_truth_contact_surface():
+    verts = np.zeros((2, 4, 3))
+    verts[:, :, 0] = np.arange(4)
+    body_contact = np.array([[True, True, False, False], [False, False, False, False]])
+    rest = np.array([[0.0, 0.0, 1.0], [5.0, 0.0, 0.0]])
+    scene_contact = np.array([[False, True], [False, False]])  # frame 0 touches the rest vertex at x = 5
+    hits = np.array([[0.0, 0.003, 0.0], [1.0, 0.0, 0.004], [3.0, 0.0, 0.0], [5.0, 0.0, 0.002], [0.0, 0.0, 0.0]])
+    frames = np.array([0, 0, 0, 0, 1])  # frame 1 has no ground-truth contact: left out
+    err = m.hit_error(hits, frames, verts, body_contact, rest, scene_contact)
+    np.testing.assert_allclose(err, [3.0, 4.0, 2000.0, 2.0])
+    with pytest.raises(ValueError, match=r"hit_frames: expected frame indices in \[0, 2\)"):
+        m.hit_error(hits, np.array([0, 0, 0, 0, 5]), verts, body_contact, rest, scene_contact)

@@ -19,13 +19,15 @@ from mcd.geometry import MeshRaycaster, SurfaceIndex, subdivide
 from mcd.io.structures import SceneMesh
 from mcd.stages.raycast_contacts import (
     FRAME_STATUSES,
+    FrameHits,
     RaycastConfig,
     SceneIndex,
     raycast_contacts,
     raycast_frame,
+    _select_clusters,
     world_to_camera_scene,
 )
-from mcd.stages.stage2 import Stage2Config, run_stage2
+from mcd.stages.stage2 import Stage2Config, _rescaled_start, run_stage2, sequence_depth_ratio
 
 # ----------------------------------------------------------------------------- scene helpers
 
@@ -463,3 +465,46 @@ def test_stage2_on_the_full_body_fits_on_the_low_topology():
         final = s.model(res.params).vertices[0, res.hits[0].vertex_ids].double().numpy()
     # The registered contact vertices of the full mesh end on their hits (GM scale 5 cm).
     assert np.median(np.linalg.norm(final - res.hits[0].points, axis=1)) < 0.02
+
+
+# ----------------------------------------------------------------------------- rescale
+def test_clusters_far_from_the_sequence_ratio_are_rejected():
+    rng = np.random.default_rng(0)
+    near = rng.normal([0.0, 0.0, 2.0], 0.02, (40, 3))
+    cfg = RaycastConfig()
+    for ratio, seq_ratio, kept in ((1.7, 1.0, 0), (1.15, 1.0, 40), (1.02, 1.0, 40)):
+        sel, n = _select_clusters(near, np.full(40, ratio), cfg, 5, seq_ratio)
+        assert n == 1 and int(sel.sum()) == kept
+    # Without a sequence ratio (a frame on its own) the paper's rule keeps the cluster.
+    assert _select_clusters(near, np.full(40, 1.7), cfg, 5, None)[0].all()
+
+
+def test_sequence_depth_ratio_is_the_median_of_usable_frames():
+    def frame(ratios, status="ok", gap=None):
+        n = len(ratios)
+        return FrameHits(points=np.zeros((n, 3)), face_ids=np.zeros(n, np.int64), vertex_ids=np.arange(n),
+                         pixels=np.zeros((n, 2)), depth_ratio=np.asarray(ratios, float),
+                         through_gap=np.zeros(n, bool) if gap is None else np.asarray(gap), status=status,
+                         counts={})
+    hits = [frame([1.1, 1.2, 1.3]), frame([]), frame([1.0, 9.0], gap=[False, True]), frame([1.25, 1.25])]
+    hits[1] = frame([], status="no_hits")
+    assert sequence_depth_ratio(hits) == pytest.approx(1.2)  # medians 1.2, 1.0, 1.25
+    assert sequence_depth_ratio([frame([], status="no_hits")]) is None
+
+
+def test_rescaled_start_scales_the_bodies_about_the_camera_centre(low_body):
+    p = seated_pose(low_body, 3, 0.5)
+    p.transl[:] = torch.tensor([[0.1, 0.2, 3.0], [0.0, 0.1, 3.1], [-0.1, 0.2, 2.9]])
+    cfg = Stage2Config()
+    with torch.no_grad():
+        v0 = low_body(p).vertices.double()
+    for ratio in (1.0, 1.15, 0.9):
+        out = _rescaled_start(low_body, p, ratio, cfg)
+        with torch.no_grad():
+            v1 = low_body(out).vertices.double()
+        assert torch.equal(out.pose, p.pose) and torch.equal(out.global_orient, p.global_orient)
+        assert (out.shape == out.shape[0]).all()  # one shape for the sequence
+        torch.testing.assert_close(v1.mean(1), ratio * v0.mean(1), atol=1e-4, rtol=0)
+        # The body itself grows by the ratio: vertices match the scaled ones to a few percent of its size.
+        err = (v1 - ratio * v0).norm(dim=-1).mean()
+        assert float(err) < 0.015, (ratio, float(err))

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from mcd.config import config_from_dict, config_to_dict, load_config_file
 from mcd.io import package_versions
-from mcd.io._files import read_json, write_json
+from mcd.io._files import write_json
 from mcd.pipeline import METHODS, FitConfig
 from validation.evaluate import evaluate, format_table
 from validation.fit import fit_dataset, iter_sequence_dirs, load_sequence
@@ -108,23 +108,12 @@ def generate_data(preset: str, overrides: dict, out: Path, seed: int | None = No
     return out, gen_to_dict(cfg)
 
 
-def _check_reusable(results_dir: Path, cfg: FitConfig) -> None:
-    """Refuse to mix results of another fit config into a rerun (fit_dataset resumes complete ones)."""
-    run_file = results_dir / "run.json"
-    if run_file.is_file():
-        previous = read_json(run_file).get("config")
-        if previous != config_to_dict(cfg):
-            raise ValueError(f"{results_dir} holds results fitted with another config; use a new --out "
-                             "(or delete that folder) to rerun with this config")
-
-
 def fit_methods(data: Path, methods: list[str], results_root: Path, cfg: FitConfig,
                 progress: bool = True) -> tuple[dict[str, Path], list[dict]]:
     """Fit each method on the dataset; return ({method: results folder}, failures)."""
     roots, failures = {}, []
     for i, method in enumerate(methods, 1):
         out = results_root / method
-        _check_reusable(out, cfg)
         log(f"method {i}/{len(methods)}: {method}")
         tic = time.perf_counter()
         failed = fit_dataset(data, method, out, cfg, progress=progress)

@@ -24,10 +24,14 @@ from validation import metrics
 
 #: Keys of each method's entry in the JSON report (issue 5 section 3).
 METRIC_KEYS = ("pje_mm", "v2v_mm", "pa_pje_mm", "pa_v2v_mm", "non_collision_pct", "deform_err_mm",
-               "deform_err_region_mm", "contact_precision", "contact_recall", "seconds_per_frame",
-               "frames", "failed_frames")
+               "deform_err_region_mm", "contact_precision", "contact_recall", "contact_precision_supported",
+               "contact_recall_supported", "hit_err_mm", "seconds_per_frame", "frames", "failed_frames")
 GT_KEYS = ("pje_mm", "v2v_mm", "pa_pje_mm", "pa_v2v_mm", "deform_err_mm", "deform_err_region_mm",
-           "contact_precision", "contact_recall")
+           "contact_precision", "contact_recall", "contact_precision_supported", "contact_recall_supported",
+           "hit_err_mm")
+#: A frame counts as seated or lying ("supported") when furniture, not the floor, carries at least
+#: this fraction of the contact force on the ground-truth body (from its simulation certificate).
+SUPPORTED_FORCE_FRACTION = 0.5
 
 
 def params_np_to_torch(body) -> BodyParams:
@@ -54,6 +58,40 @@ def posed_points(body, coord_frame: str, world_to_camera: np.ndarray, batch: int
 
 
 @dataclass
+class ContactCounts:
+    """Pooled contact-label counts; precision / recall are None until a result had labels."""
+
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    scored: bool = False
+
+    def add(self, pred: np.ndarray, gt: np.ndarray) -> None:
+        c = metrics.contact_precision_recall(pred, gt)
+        self.tp, self.fp, self.fn, self.scored = self.tp + c.tp, self.fp + c.fp, self.fn + c.fn, True
+
+    @property
+    def precision(self) -> float | None:
+        return self.tp / (self.tp + self.fp) if self.scored and self.tp + self.fp else None
+
+    @property
+    def recall(self) -> float | None:
+        return self.tp / (self.tp + self.fn) if self.scored and self.tp + self.fn else None
+
+
+def supported_frames(certificates: list[dict]) -> np.ndarray:
+    """(T,) bool: frames where furniture carries at least SUPPORTED_FORCE_FRACTION of the contact force
+    (the seated and lying frames), from the certificates' ``support_forces`` {scene part: N}."""
+    out = []
+    for cert in certificates:
+        forces = cert.get("support_forces", {})
+        total = sum(forces.values())
+        out.append(total > 0 and sum(v for k, v in forces.items() if k != "floor")
+                   >= SUPPORTED_FORCE_FRACTION * total)
+    return np.array(out, dtype=bool)
+
+
+@dataclass
 class _Pool:
     """Per-frame numbers of one method, pooled over sequences."""
 
@@ -66,10 +104,9 @@ class _Pool:
     deform_n: int = 0
     region_sum: float = 0.0
     region_n: int = 0
-    tp: int = 0
-    fp: int = 0
-    fn: int = 0
-    has_contacts: bool = False
+    contacts: ContactCounts = field(default_factory=ContactCounts)
+    contacts_supported: ContactCounts = field(default_factory=ContactCounts)
+    hit_err: list = field(default_factory=list)
     seconds: float = 0.0
     frames: int = 0
     failed: int = 0
@@ -84,8 +121,10 @@ class _Pool:
             "pa_v2v_mm": mean(self.pa_v2v), "non_collision_pct": mean(self.non_collision),
             "deform_err_mm": self.deform_sum / self.deform_n if self.deform_n else None,
             "deform_err_region_mm": self.region_sum / self.region_n if self.region_n else None,
-            "contact_precision": self.tp / (self.tp + self.fp) if self.has_contacts and self.tp + self.fp else None,
-            "contact_recall": self.tp / (self.tp + self.fn) if self.has_contacts and self.tp + self.fn else None,
+            "contact_precision": self.contacts.precision, "contact_recall": self.contacts.recall,
+            "contact_precision_supported": self.contacts_supported.precision,
+            "contact_recall_supported": self.contacts_supported.recall,
+            "hit_err_mm": float(np.median(np.concatenate(self.hit_err))) if self.hit_err else None,
             "seconds_per_frame": self.seconds / self.frames if self.frames else None,
             "frames": self.frames, "failed_frames": self.failed,
             "per_frame_pje_mm": self.per_frame_pje,
@@ -141,8 +180,17 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
             # Score at the ground truth's resolution (e.g. contacts labelled on the low-res body).
             contacts = transfer_vertex_labels(contacts, model_for_vertex_count(result.body.model, contacts.shape[1]),
                                               model_for_vertex_count(gt.body.model, gt_contacts.shape[1]))
-        c = metrics.contact_precision_recall(np.asarray(contacts, dtype=bool), gt_contacts)
-        pool.tp, pool.fp, pool.fn, pool.has_contacts = pool.tp + c.tp, pool.fp + c.fp, pool.fn + c.fn, True
+        contacts = np.asarray(contacts, dtype=bool)
+        pool.contacts.add(contacts, gt_contacts)
+        supported = supported_frames(gt.certificates)
+        pool.contacts_supported.add(contacts[supported], gt_contacts[supported])
+    if result.hit_points is not None and len(result.hit_points):
+        hits = result.hit_points.astype(np.float64)
+        if result.coord_frame == "camera":
+            c2w = np.linalg.inv(seq.camera.world_to_camera)
+            hits = hits @ c2w[:3, :3].T + c2w[:3, 3]
+        pool.hit_err.append(metrics.hit_error(hits, result.hit_frames, gV, gt.body_contact, scene.vertices,
+                                              gt.scene_contact))
 
 
 def _load_sequences(data: Path) -> list[Sequence]:
@@ -189,8 +237,9 @@ def evaluate(data: Path, results_roots: list[Path]) -> dict:
 def format_table(report: dict) -> str:
     """A plain-text table of the report, one row per method."""
     cols = ("pje_mm", "pa_pje_mm", "v2v_mm", "pa_v2v_mm", "non_collision_pct", "deform_err_region_mm",
-            "contact_precision", "contact_recall", "seconds_per_frame", "failed_frames")
-    heads = ("PJE", "PA-PJE", "V2V", "PA-V2V", "non-coll%", "deform-reg", "c-prec", "c-rec", "s/frame", "failed")
+            "contact_precision", "contact_recall", "hit_err_mm", "seconds_per_frame", "failed_frames")
+    heads = ("PJE", "PA-PJE", "V2V", "PA-V2V", "non-coll%", "deform-reg", "c-prec", "c-rec", "hit-err", "s/frame",
+             "failed")
     lines = [f"{'method':<10}" + "".join(f"{h:>11}" for h in heads)]
 
     def cell(v):

@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 from mcd.config import config_from_dict, config_to_dict, load_config_file
 from mcd.io import Sequence, package_versions, results_complete, write_results
-from mcd.io._files import write_json
+from mcd.io._files import read_json, write_json
 from mcd.pipeline import METHODS, FitConfig, fit_sequence
 
 
@@ -34,10 +34,22 @@ def load_sequence(path: Path) -> Sequence:
 
 
 def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bool = True) -> list[dict]:
-    """Fit every sequence not already done; a failing sequence is recorded and skipped."""
+    """Fit every sequence not already done; a failing sequence is recorded and skipped.
+
+    Resuming needs the same method, config and seed as the run that wrote ``out`` (its run.json);
+    anything else raises ValueError instead of mixing results of two runs in one folder.
+    """
+    run = {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed}
+    previous = out / "run.json"
+    if previous.is_file():
+        old = read_json(previous)
+        changed = [k for k in run if old.get(k) != run[k]]
+        if changed:
+            raise ValueError(f"{out}: holds results of another run ({', '.join(changed)} differ: "
+                             f"method {old.get('method')!r} there, {method!r} now); use another --out "
+                             "or remove the folder")
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "run.json", {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed,
-                                  "package_versions": package_versions(), "data": str(data)})
+    write_json(previous, {**run, "package_versions": package_versions(), "data": str(data)})
     failures = []
     dirs = iter_sequence_dirs(data)
     for seq_dir in tqdm(dirs, desc=f"mcd fit {method}", disable=not progress, file=sys.stderr):
@@ -73,7 +85,11 @@ def build_config(config_file: Path | None, seed: int | None) -> FitConfig:
 
 def run(args: argparse.Namespace) -> int:
     cfg = build_config(args.config, args.seed)
-    failures = fit_dataset(args.data, args.method, args.out, cfg)
+    try:
+        failures = fit_dataset(args.data, args.method, args.out, cfg)
+    except ValueError as exc:
+        print(f"[mcd fit] {exc}", file=sys.stderr)
+        return 2
     print(f"[mcd fit] results in {args.out}" + (f"; {len(failures)} sequence(s) failed, see "
                                                   f"{args.out / 'failures.json'}" if failures else ""))
     return 1 if failures else 0

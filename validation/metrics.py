@@ -27,6 +27,7 @@ __all__ = [
     "scene_deformation_error",
     "ContactScores",
     "contact_precision_recall",
+    "hit_error",
     "DEFORMED_REGION_THRESHOLD",
 ]
 
@@ -235,3 +236,44 @@ def contact_precision_recall(pred, gt) -> ContactScores:
     recall = tp / (tp + fn) if tp + fn else None
     f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
     return ContactScores(precision=precision, recall=recall, f1=f1, tp=tp, fp=fp, fn=fn)
+
+
+# ----------------------------------------------------------------------------- scene hits
+def hit_error(hit_points, hit_frames, gt_body_vertices, gt_body_contact, rest_scene_vertices,
+              gt_scene_contact) -> np.ndarray:
+    """(M',) mm distance of each scene hit to the ground-truth contact surface of its frame.
+
+    The hits lie on the rest scene (the raycast cannot see the deformation), so the contact surface
+    is taken where the rest scene meets the body: the rest positions of the scene vertices the
+    ground-truth body touches, plus the ground-truth body's own contact vertices (within 1 cm of the
+    deformed scene), which sample rigid supports densely however coarse their mesh (a floor of large
+    triangles has no vertex under a foot) and coincide with the rest surface there. Hits of frames
+    without ground-truth contacts are left out (M' <= M).
+    hit_points: (M, 3) world frame; hit_frames: (M,) int; gt_body_vertices: (T, V, 3);
+    gt_body_contact: (T, V) bool; rest_scene_vertices: (N, 3); gt_scene_contact: (T, N) bool.
+    """
+    from scipy.spatial import cKDTree
+
+    points = _np(hit_points, "hit_points").reshape(-1, 3)
+    frames = np.asarray(hit_frames, dtype=np.int64)
+    verts = _frames_of_points(gt_body_vertices, "gt_body_vertices")
+    rest = _np(rest_scene_vertices, "rest_scene_vertices")
+    body_contact = np.asarray(gt_body_contact, dtype=bool)
+    scene_contact = np.asarray(gt_scene_contact, dtype=bool)
+    if frames.shape != (len(points),):
+        raise ValueError(f"hit_frames: expected shape ({len(points)},), got {frames.shape}")
+    if body_contact.shape != verts.shape[:2]:
+        raise ValueError(f"gt_body_contact: expected shape {verts.shape[:2]} (T, V), got {body_contact.shape}")
+    if scene_contact.shape != (len(verts), len(rest)):
+        raise ValueError(f"gt_scene_contact: expected shape {(len(verts), len(rest))} (T, N), got "
+                         f"{scene_contact.shape}")
+    if len(frames) and (frames.min() < 0 or frames.max() >= len(verts)):
+        raise ValueError(f"hit_frames: expected frame indices in [0, {len(verts)}), got "
+                         f"[{frames.min()}, {frames.max()}]")
+    out = []
+    for t in np.unique(frames):
+        surface = np.concatenate([verts[t, body_contact[t]], rest[scene_contact[t]]])
+        if len(surface):
+            d, _ = cKDTree(surface).query(points[frames == t])
+            out.append(d * M_TO_MM)
+    return np.concatenate(out) if out else np.zeros(0)

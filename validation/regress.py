@@ -57,6 +57,9 @@ METRIC_RULES: dict[str, tuple[str, float]] = {
     "deform_err_region_mm": ("lower", REGRESS_ABS_TOL_MM),
     "contact_precision": ("higher", REGRESS_ABS_TOL_RATE),
     "contact_recall": ("higher", REGRESS_ABS_TOL_RATE),
+    "contact_precision_supported": ("higher", REGRESS_ABS_TOL_RATE),
+    "contact_recall_supported": ("higher", REGRESS_ABS_TOL_RATE),
+    "hit_err_mm": ("lower", REGRESS_ABS_TOL_MM),
     "failed_frames": ("lower", 0.0),
     "frames": ("equal", 0.0),
 }

@@ -49,6 +49,9 @@ PAPER_COLUMNS = (("pje_mm", "PJE", True), ("v2v_mm", "V2V", True), ("pa_pje_mm",
 #: Columns of the second table (beyond the paper: exact ground truth of deformation and contacts).
 EXTRA_COLUMNS = (("deform_err_mm", "deform. err (all)", True), ("deform_err_region_mm", "deform. err (region)", True),
                  ("contact_precision", "contact prec.", False), ("contact_recall", "contact rec.", False),
+                 ("contact_precision_supported", "contact prec. (seated/lying)", False),
+                 ("contact_recall_supported", "contact rec. (seated/lying)", False),
+                 ("hit_err_mm", "hit err (median)", True),
                  ("seconds_per_frame", "s / frame", True), ("failed_frames", "failed frames", True))
 FIGURES = ("overlay", "side_view", "deformation_error", "pje_per_frame")
 _GT_COLOR = (0.15, 0.15, 0.15)

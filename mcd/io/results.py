@@ -7,6 +7,7 @@
     <out>/<sequence>/body_params.npz      per-frame body parameters (layout of gt/body_params.npz)
     <out>/<sequence>/body.npz             optional: joints (T, J, 3), vertices (T, V, 3), body_contacts (T, V)
     <out>/<sequence>/scene_vertices.npz   optional: deformed scene (T, N, 3), rest-mesh order
+    <out>/<sequence>/scene_hits.npz       optional: the scene contacts a method registered the body to
     <out>/<sequence>/diagnostics.json     T per-frame dicts: flags, losses, timings
 
 Written atomically (temporary sibling folder, then rename), validated on read.
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from mcd.io._checks import (
-    TOP_LEVEL, ArraySpec, check_arrays, check_format_version, check_name, get_field, json_positive, json_type,
+    TOP_LEVEL, ArraySpec, check_arrays, check_format_version, check_index_range, check_name, get_field, json_positive, json_type,
     read_json_object,
 )
 from mcd.io._files import (
@@ -37,6 +38,7 @@ CONFIG_JSON = "config.json"
 BODY_PARAMS_NPZ = "body_params.npz"
 BODY_NPZ = "body.npz"
 SCENE_VERTICES_NPZ = "scene_vertices.npz"
+SCENE_HITS_NPZ = "scene_hits.npz"
 DIAGNOSTICS_JSON = "diagnostics.json"
 COORD_FRAMES = ("world", "camera")
 
@@ -53,6 +55,12 @@ _BODY_SPECS = (
     ArraySpec("body_contacts", ("T", "V"), np.bool_, "b", optional=True),
 )
 _SCENE_SPECS = (ArraySpec("scene_vertices", ("T", "N", 3), np.float32, "fiu", optional=True),)
+_HIT_SPECS = (
+    ArraySpec("hit_points", ("M", 3), np.float32, "fiu", optional=True),
+    ArraySpec("hit_frames", ("M",), np.int32, "iu", optional=True),
+    ArraySpec("hit_vertex_ids", ("M",), np.int32, "iu", optional=True),
+)
+_HIT_KEYS = tuple(spec.key for spec in _HIT_SPECS)
 
 
 @dataclass
@@ -69,6 +77,9 @@ class MethodResult:
         methods that do not deform the scene.
     joints: (T, J, 3), vertices: (T, V, 3) float32 posed body, or None.
     body_contacts: (T, V) bool, the method's body-contact labels (for contact precision/recall), or None.
+    hit_points: (M, 3) float32 scene points the body was registered to (Stage 2's raycast hits, on the
+        rest scene), hit_frames: (M,) int32 their frames, hit_vertex_ids: (M,) int32 the body vertices
+        pulled to them; all three or none.
     coord_frame: "world" or "camera": the frame of body, joints, vertices and scene_vertices.
     """
 
@@ -84,6 +95,9 @@ class MethodResult:
     vertices: np.ndarray | None = None
     coord_frame: str = "world"
     body_contacts: np.ndarray | None = None
+    hit_points: np.ndarray | None = None
+    hit_frames: np.ndarray | None = None
+    hit_vertex_ids: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -113,6 +127,16 @@ def _check_diagnostics(diags: Any, source: str, field: str, T: int | None) -> li
     return diags
 
 
+def _check_hits(arrays: dict[str, np.ndarray], source: str, T: int) -> None:
+    """The three hit arrays come together, with frame indices in [0, T)."""
+    present = [k for k in _HIT_KEYS if k in arrays]
+    if present and len(present) != len(_HIT_KEYS):
+        missing = sorted(set(_HIT_KEYS) - set(present))
+        raise DatasetFormatError(source, missing[0], f"present together with {present}", "missing")
+    if present:
+        check_index_range(arrays["hit_frames"], source, "hit_frames", T, "frame indices")
+
+
 def _check_result(res: MethodResult) -> tuple[str, dict, dict, dict]:
     """Validate in memory; return (source, header, body npz arrays, optional arrays)."""
     if not isinstance(res, MethodResult):
@@ -132,7 +156,8 @@ def _check_result(res: MethodResult) -> tuple[str, dict, dict, dict]:
     if dims["T"] < 1:
         raise DatasetFormatError(source, "diagnostics", "one dict per frame (T >= 1)", f"{len(diagnostics)} entries")
     body = check_body_params(res.body, source, dims, prefix="body.")
-    optional = check_arrays(vars(res), _BODY_SPECS + _SCENE_SPECS, source, dims, strict=False)
+    optional = check_arrays(vars(res), _BODY_SPECS + _SCENE_SPECS + _HIT_SPECS, source, dims, strict=False)
+    _check_hits(optional, source, dims["T"])
     json_type(res.config, source, "config", dict, "a dict")
     to_jsonable(res.config, source, "config")
     json_type(res.package_versions, source, "package_versions", dict, "a dict")
@@ -142,6 +167,7 @@ def _check_result(res: MethodResult) -> tuple[str, dict, dict, dict]:
         "package_versions": res.package_versions,
         "has_body_points": any(k in optional for k in ("joints", "vertices", "body_contacts")),
         "has_scene_vertices": "scene_vertices" in optional,
+        "has_scene_hits": "hit_points" in optional,
     }
     return source, {"header": header, "diagnostics": diagnostics}, body, optional
 
@@ -161,6 +187,8 @@ def write_results(out_root: str | os.PathLike, result: MethodResult, *, overwrit
             save_npz(tmp / BODY_NPZ, body_points)
         if "scene_vertices" in optional:
             save_npz(tmp / SCENE_VERTICES_NPZ, {"scene_vertices": optional["scene_vertices"]})
+        if "hit_points" in optional:
+            save_npz(tmp / SCENE_HITS_NPZ, {k: optional[k] for k in _HIT_KEYS})
         write_json(tmp / CONFIG_JSON, result.config, f"{source} config")
         write_json(tmp / DIAGNOSTICS_JSON, docs["diagnostics"], f"{source} diagnostics")
         write_json(tmp / RESULT_JSON, docs["header"], source)  # last
@@ -183,6 +211,9 @@ def _read_header(path: Path) -> dict[str, Any]:
     json_type(get_field(data, "package_versions", src), src, "package_versions", dict, "a JSON object")
     for key in ("has_body_points", "has_scene_vertices"):
         json_type(get_field(data, key, src), src, key, bool, "true or false")
+    # Added after v1 shipped: results written before it have no hits.
+    data.setdefault("has_scene_hits", False)
+    json_type(data["has_scene_hits"], src, "has_scene_hits", bool, "true or false")
     return data
 
 
@@ -192,6 +223,8 @@ def _missing_files(res_dir: Path, header: dict[str, Any]) -> list[Path]:
         wanted.append(res_dir / BODY_NPZ)
     if header["has_scene_vertices"]:
         wanted.append(res_dir / SCENE_VERTICES_NPZ)
+    if header["has_scene_hits"]:
+        wanted.append(res_dir / SCENE_HITS_NPZ)
     return [p for p in wanted if not p.is_file()]
 
 
@@ -236,6 +269,10 @@ def read_results(
     if header["has_scene_vertices"]:
         path = res_dir / SCENE_VERTICES_NPZ
         arrays.update(check_arrays(load_npz(path, ("scene_vertices",)), _SCENE_SPECS, str(path), dims, strict=True))
+    if header["has_scene_hits"]:
+        path = res_dir / SCENE_HITS_NPZ
+        arrays.update(check_arrays(load_npz(path, _HIT_KEYS), _HIT_SPECS, str(path), dims, strict=True))
+        _check_hits(arrays, str(path), T)
     config = read_json_object(res_dir / CONFIG_JSON)
     diag_path = res_dir / DIAGNOSTICS_JSON
     diagnostics = _check_diagnostics(read_json(diag_path), str(diag_path), TOP_LEVEL, T)

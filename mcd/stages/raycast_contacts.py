@@ -99,6 +99,10 @@ class RaycastConfig:
     sequence_ratio_tolerance: in a sequence, the reference cluster is sought first among the large clusters
         whose depth ratio is within this relative amount of the sequence's ratio: 0.1, the spread of
         Stage 1's per-frame depth errors (a 0.3 m spread at 3 m) rather than of one frame's contacts.
+    sequence_reject_tolerance: failing that, among those within this relative amount, 0.2; a frame whose
+        large clusters all lie farther from the sequence's ratio keeps none (rays that left the body
+        through a mislabelled contact onto a wall behind; on a generated bed sequence such a frame had
+        ratio 1.7 against the sequence's 1.0 and pulled the body 1.4 m back).
     depth_ratio_tolerance: a cluster (or a ray through a body gap) is consistent with the kept cluster when
         its depth ratio differs by at most this relative amount: 0.05, i.e. about 15 cm at 3 m, wide
         enough for the spread of the ratio over a body-sized contact set under a translation error.
@@ -112,14 +116,15 @@ class RaycastConfig:
     min_points_floor: int = 3
     min_cluster_fraction: float = 0.1
     sequence_ratio_tolerance: float = 0.1
+    sequence_reject_tolerance: float = 0.2
     depth_ratio_tolerance: float = 0.05
     layer_tolerance: float = RAYCAST_BODY_LAYER_TOL
 
     def __post_init__(self) -> None:
         if not 0.0 < self.contact_threshold <= 1.0:
             raise ValueError(f"RaycastConfig.contact_threshold: expected in (0, 1], got {self.contact_threshold}")
-        for name in ("dbscan_eps", "dbscan_density", "sequence_ratio_tolerance", "depth_ratio_tolerance",
-                     "layer_tolerance"):
+        for name in ("dbscan_eps", "dbscan_density", "sequence_ratio_tolerance", "sequence_reject_tolerance",
+                     "depth_ratio_tolerance", "layer_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"RaycastConfig.{name}: expected > 0, got {getattr(self, name)}")
         if not 0.0 <= self.min_cluster_fraction <= 1.0:
@@ -245,8 +250,9 @@ def _select_clusters(points: np.ndarray, ratio: np.ndarray, config: RaycastConfi
     """(M,) bool hits kept by DBSCAN and the cluster rule, and the number of clusters.
 
     The reference cluster is the one nearest the camera among the large ones, preferring those whose
-    depth ratio agrees with sequence_ratio (within ``sequence_ratio_tolerance``) when given; every dense
-    cluster whose ratio agrees with the reference's is kept with it.
+    depth ratio agrees with sequence_ratio (within ``sequence_ratio_tolerance``) when given, else those
+    within ``sequence_reject_tolerance``, else none; every dense cluster whose ratio agrees with the
+    reference's is kept with it.
     """
     labels = dbscan(points, config.dbscan_eps, min_points)
     n_clusters = int(labels.max()) + 1 if len(labels) else 0
@@ -256,9 +262,10 @@ def _select_clusters(points: np.ndarray, ratio: np.ndarray, config: RaycastConfi
     dense = [c for c in range(n_clusters) if sizes[c] >= min_points]
     large = [c for c in dense if sizes[c] >= config.min_cluster_fraction * len(points)]
     if sequence_ratio is not None:
-        tol = config.sequence_ratio_tolerance * sequence_ratio
-        agree = [c for c in large if abs(ratios[c] - sequence_ratio) <= tol]
-        large = agree or large
+        def within(tolerance):
+            return [c for c in large if abs(ratios[c] - sequence_ratio) <= tolerance * sequence_ratio]
+
+        large = within(config.sequence_ratio_tolerance) or within(config.sequence_reject_tolerance)
     kept = np.zeros(len(points), dtype=bool)
     if not large:
         return kept, n_clusters

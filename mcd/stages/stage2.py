@@ -16,9 +16,12 @@ of a sequence and minimised jointly (the temporal terms couple consecutive frame
   reference code's orientation term);
 * priors: the Stage-1 joint-limit box, neutral-pose pull and shape L2 (``mcd.stages.priors``).
 
-Two Adam passes: translation only (the body is rigid, so vertices move with the translation and
-no body-model evaluation is needed), then translation, orientation, pose and one shape shared by the
-sequence. A frame whose raycast gives no usable hit (``FrameHits.status`` != "ok") keeps only
+Before the passes, the Stage-1 bodies are rescaled about the camera centre by the sequence's depth
+ratio (``rescale``): scaling about the camera centre is the null space of E_J, Stage 1's depth error
+is mostly this one scale (its body size is a guess near the neutral shape, and the image only fixes
+size / depth), and the raycast hits measure it. Then two Adam passes: translation only (the body is
+rigid, so vertices move with the translation and no body-model evaluation is needed), then
+translation, orientation, pose and one shape shared by the sequence. A frame whose raycast gives no usable hit (``FrameHits.status`` != "ok") keeps only
 E_J, the temporal terms and the priors — Stage 1 plus temporal coupling — and is flagged (E_un
 too is off there: without hits the Stage-1 depth may be far off, and nearest points from there
 are not contacts).
@@ -48,7 +51,7 @@ from mcd.stages.raycast_contacts import FrameHits, RaycastConfig, SceneIndex, ra
 from mcd.stages.terms import temporal_terms, temporal_weights
 from mcd.tolerances import EPS_LENGTH
 
-__all__ = ["Stage2Config", "Stage2Timings", "Stage2Result", "run_stage2"]
+__all__ = ["Stage2Config", "Stage2Timings", "Stage2Result", "run_stage2", "sequence_depth_ratio"]
 
 _TERMS = ("reprojection", "obs", "un", "temporal_transl", "temporal_orient", "temporal_pose", "prior", "total")
 
@@ -92,6 +95,18 @@ class Stage2Config(DictConfig):
         (the reference decays the full pass; we decay the translation pass too so that Adam settles
         to millimetres instead of hovering at the 0.1 m step size).
     optimize_shape: optimise the shared shape in the full pass.
+    rescale: before the passes, replace the Stage-1 bodies by the shape and translations that best
+        match them scaled by the sequence's depth ratio about the camera centre (the median over the
+        usable frames of their hits' median hit distance / Stage-1 vertex distance). Scaling about the
+        camera centre leaves every projection unchanged, so E_J does not resist it, while the
+        gradient passes can only creep along it against E_J through the shape: on `standard` Stage 1's
+        body sizes are off by -12% to +26% (phenotypes near neutral, ground truth spread over the
+        phenotype box), and without this step Stage 2 recovered a third of that (PJE stuck at
+        0.4-0.6 m on the sequences of tall people). The shape is fitted by Adam (``rescale_iterations``
+        at ``rescale_lr``, inside the shape bounds) to the scaled vertices of ``rescale_frames``
+        evenly spaced frames, centred per frame; each frame's translation then matches the scaled
+        centroid. Bodies the shape cannot reach (beyond the phenotype box) keep the residual for the
+        passes.
     pose_joints: pose joints optimised in the full pass; None = the pose prior's joints (the same
         default as Stage 1's ``fit_joints``). Others keep their Stage-1 value.
     nearest: nearest scene points of E_un: "surface" (closest point on the triangles) or "vertices"
@@ -133,6 +148,10 @@ class Stage2Config(DictConfig):
     lr_milestones: tuple[float, ...] = (0.5, 0.75)
     lr_gamma: float = 0.3
     optimize_shape: bool = True
+    rescale: bool = True
+    rescale_frames: int = 8
+    rescale_iterations: int = 60
+    rescale_lr: float = 0.03
     pose_joints: tuple[str, ...] | None = None
     nearest: str = "surface"
     nearest_every: int = 5
@@ -145,7 +164,7 @@ class Stage2Config(DictConfig):
         if not 0.0 <= self.keypoint_min_confidence < 1.0:
             raise ValueError(
                 f"Stage2Config.keypoint_min_confidence: expected in [0, 1), got {self.keypoint_min_confidence}")
-        for name in ("rho_px", "rho_contact_m", "transl_lr", "full_lr", "shape_lr", "lr_gamma"):
+        for name in ("rho_px", "rho_contact_m", "transl_lr", "full_lr", "shape_lr", "lr_gamma", "rescale_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Stage2Config.{name}: expected > 0, got {getattr(self, name)}")
         for name in ("reprojection_weight", "obs_weight", "un_weight", "temporal_transl_weight",
@@ -156,7 +175,7 @@ class Stage2Config(DictConfig):
         for name in ("transl_iterations", "full_iterations"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
                 raise ValueError(f"Stage2Config.{name}: expected an integer >= 0, got {getattr(self, name)}")
-        for name in ("nearest_every", "chunk_frames"):
+        for name in ("nearest_every", "chunk_frames", "rescale_frames", "rescale_iterations"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"Stage2Config.{name}: expected an integer >= 1, got {getattr(self, name)}")
         if any(not 0.0 < m < 1.0 for m in self.lr_milestones):
@@ -422,17 +441,60 @@ def _refresh_un_targets(pb: _Problem, rows: slice, vert_un: torch.Tensor, index:
 
 
 # ----------------------------------------------------------------------------- passes
-def _initial_translation(hits: list[FrameHits], vertices: np.ndarray, transl: torch.Tensor) -> torch.Tensor:
-    """(T, 3) start of the translation pass: a usable frame moves by the median offset from its contact
-    vertices to their hits (the robust closed-form translation of E_obs), others keep Stage 1's.
+def sequence_depth_ratio(hits: list[FrameHits]) -> float | None:
+    """The sequence's depth correction: median over usable frames of their hits' median depth ratio
+    (hit distance / Stage-1 vertex distance; rays through body gaps excluded), None without any."""
+    ratios = [float(np.median(h.depth_ratio[~h.through_gap])) for h in hits
+              if h.usable and (~h.through_gap).any()]
+    return float(np.median(ratios)) if ratios else None
 
-    vertices: (T, V, 3) Stage-1 bodies of the input model; transl: (T, 3).
+
+def _rescaled_start(model: BodyModel, params: BodyParams, ratio: float, cfg: Stage2Config) -> BodyParams:
+    """Bodies of one shared shape closest to ``params`` (T, ...) scaled by ``ratio`` about the camera centre.
+
+    Pose and orientation are kept; the shape is fitted on the centred vertices of ``cfg.rescale_frames``
+    evenly spaced frames, then each frame's translation matches the scaled centroid.
+    """
+    T = params.batch_size
+    frames = np.unique(np.linspace(0, T - 1, min(T, cfg.rescale_frames)).round().astype(np.int64))
+    sub = params.index(torch.as_tensor(frames))
+    with torch.no_grad():
+        target = ratio * model(sub).vertices
+    target = target - target.mean(1, keepdim=True)
+    shape = params.shape[0].clone().requires_grad_(True)
+    opt = torch.optim.Adam([shape], lr=cfg.rescale_lr)
+    lo, hi = _shape_bounds(model)
+    for it in range(cfg.rescale_iterations):
+        v = model(sub.replace(shape=shape.expand(len(frames), -1))).vertices
+        loss = (v - v.mean(1, keepdim=True) - target).square().sum(-1).mean()
+        _check_finite(loss, "rescale", it)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            shape.clamp_(lo, hi)
+    shape = shape.detach().expand(T, -1).clone()
+    with torch.no_grad():
+        centroid_old = torch.cat([model(params.index(slice(a, a + cfg.chunk_frames))).vertices.mean(1)
+                                  for a in range(0, T, cfg.chunk_frames)])
+        moved = params.replace(shape=shape)
+        centroid_new = torch.cat([model(moved.index(slice(a, a + cfg.chunk_frames))).vertices.mean(1)
+                                  for a in range(0, T, cfg.chunk_frames)])
+    return moved.replace(transl=params.transl + ratio * centroid_old - centroid_new)
+
+
+def _initial_translation(pb: _Problem, vertices: torch.Tensor, transl: torch.Tensor) -> torch.Tensor:
+    """(T, 3) start of the translation pass: a frame with hits moves by the median offset from its
+    contact vertices to their hits (the robust closed-form translation of E_obs), others stay.
+
+    vertices: (T, V_fit, 3) fit-model bodies of translations transl (T, 3).
     """
     out = transl.clone()
-    for t, h in enumerate(hits):
-        if h.usable:
-            offset = np.median(h.points - vertices[t, h.vertex_ids], axis=0)
-            out[t] += torch.as_tensor(offset, dtype=out.dtype)
+    v_obs = pb.surface.points(vertices, pb.obs.frame, pb.obs.vertex)
+    for t in range(len(out)):
+        rows = pb.obs.rows(t, t + 1)
+        if rows.stop > rows.start:
+            out[t] += (pb.obs.target[rows] - v_obs[rows]).median(0).values
     return out
 
 
@@ -599,12 +661,15 @@ def run_stage2(
                   prior=prior, neutral_shape=fit_model.default_shape().to(dt), cfg=cfg)
 
     # One shape for the sequence: the translation pass moves rigid bodies of that shape.
-    shape = params.shape.mean(0)
-    start_params = params.replace(shape=shape.expand(T, -1).clone())
     t0 = time.perf_counter()
+    start_params = params.replace(shape=params.shape.mean(0).expand(T, -1).clone())
+    ratio = sequence_depth_ratio(hits) if cfg.rescale else None
+    if ratio is not None:
+        start_params = _rescaled_start(fit_model, start_params, ratio, cfg)
+    shape = start_params.shape[0]
     with torch.no_grad():
         body_shared = fit_model(start_params)
-    init = _initial_translation(hits, body1_vertices, params.transl)
+    init = _initial_translation(pb, body_shared.vertices, start_params.transl)
     transl, hist_t = _translation_pass(pb, start_params, body_shared.vertices, body_shared.keypoints, scene_index,
                                        init)
     t_transl = time.perf_counter() - t0
