@@ -27,7 +27,13 @@ from mcd.stages.raycast_contacts import (
     _select_clusters,
     world_to_camera_scene,
 )
-from mcd.stages.stage2 import Stage2Config, _rescaled_start, run_stage2, sequence_depth_ratio
+from mcd.stages.stage2 import (
+    Stage2Config,
+    _rescaled_start,
+    run_stage2,
+    sequence_depth_ratio,
+    temporal_outliers,
+)
 
 # ----------------------------------------------------------------------------- scene helpers
 
@@ -508,3 +514,13 @@ def test_rescaled_start_scales_the_bodies_about_the_camera_centre(low_body):
         # The body itself grows by the ratio: vertices match the scaled ones to a few percent of its size.
         err = (v1 - ratio * v0).norm(dim=-1).mean()
         assert float(err) < 0.015, (ratio, float(err))
+
+
+def test_temporal_outliers_flag_an_isolated_jump_only():
+    transl = np.zeros((8, 3))
+    transl[:, 0] = np.linspace(0.0, 0.35, 8)  # a steady 5 cm per frame
+    transl[4, 2] = 0.3  # one frame 0.3 m off its neighbours
+    usable = np.ones(8, bool)
+    np.testing.assert_array_equal(np.flatnonzero(temporal_outliers(transl, usable, 2, 0.15)), [4])
+    usable[[3, 5, 6]] = False  # too few usable neighbours left to judge frame 4
+    assert not temporal_outliers(transl, usable, 1, 0.15)[4]

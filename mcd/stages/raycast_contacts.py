@@ -62,6 +62,7 @@ __all__ = [
     "FRAME_STATUSES",
     "RaycastConfig",
     "FrameHits",
+    "empty_hits",
     "SceneIndex",
     "ScenePoints",
     "world_to_camera_scene",
@@ -70,7 +71,8 @@ __all__ = [
 ]
 
 #: Outcome of a frame, in funnel order; every status but "ok" makes Stage 2 fall back for that frame.
-FRAME_STATUSES = ("ok", "no_mask", "no_contacts", "no_visible_contacts", "no_hits", "all_filtered")
+FRAME_STATUSES = ("ok", "no_mask", "no_contacts", "no_visible_contacts", "no_hits", "all_filtered",
+                  "temporal_outlier")
 
 _NEAREST_KINDS = ("surface", "vertices")
 
@@ -167,7 +169,8 @@ class FrameHits:
         return len(self.vertex_ids)
 
 
-def _empty_hits(status: str, counts: dict[str, int]) -> FrameHits:
+def empty_hits(status: str, counts: dict[str, int]) -> FrameHits:
+    """No hits, with the reason ``status`` (a FRAME_STATUSES entry other than "ok")."""
     return FrameHits(points=np.zeros((0, 3)), face_ids=np.zeros(0, np.int64), vertex_ids=np.zeros(0, np.int64),
                      pixels=np.zeros((0, 2)), depth_ratio=np.zeros(0), through_gap=np.zeros(0, bool),
                      status=status, counts=counts)
@@ -362,7 +365,7 @@ def _select(c: _Cast, cfg: RaycastConfig, sequence_ratio: float | None) -> Frame
     """One hit per ray of a cast frame (see the module docstring), denoised."""
     counts = dict(c.counts)
     if c.status != "ok":
-        return _empty_hits(c.status, counts)
+        return empty_hits(c.status, counts)
     hits, t_vertex = c.hits, c.t_vertex
     d_rays = np.flatnonzero(c.direct)
     first = hits.ray_splits[:-1][d_rays]
@@ -380,7 +383,7 @@ def _select(c: _Cast, cfg: RaycastConfig, sequence_ratio: float | None) -> Frame
         counts["sequence_ratio"] = 1
     else:
         # No front-most hit to trust, hence no depth ratio to match the gap rays against.
-        return _empty_hits("all_filtered", counts)
+        return empty_hits("all_filtered", counts)
 
     ray_ids, points, faces_hit, ratio = [d_rays[kept]], [d_points[kept]], [d_faces[kept]], [d_ratio[kept]]
     gap_rays = np.flatnonzero((hits.counts > 0) & ~c.direct)
@@ -400,7 +403,7 @@ def _select(c: _Cast, cfg: RaycastConfig, sequence_ratio: float | None) -> Frame
         faces_hit.append(hits.face_ids[best])
         ratio.append(hits.t[best] / t_vertex[hits.ray_ids[best]])
     if not kept.any() and counts["gap_kept"] < cfg.min_points_floor:
-        return _empty_hits("all_filtered", counts)
+        return empty_hits("all_filtered", counts)
     rays = np.concatenate(ray_ids)
     order = np.argsort(c.ids[rays], kind="stable")
     rays = rays[order]

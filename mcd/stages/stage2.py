@@ -47,11 +47,11 @@ from mcd.io.structures import SceneMesh
 from mcd.stages.inputs import as_tensor, check_sequence_inputs
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
 from mcd.stages.priors import PosePrior, joint_limit_term, neutral_pull_term, pose_prior_for, shape_prior_term
-from mcd.stages.raycast_contacts import FrameHits, RaycastConfig, SceneIndex, raycast_contacts
+from mcd.stages.raycast_contacts import FrameHits, RaycastConfig, SceneIndex, empty_hits, raycast_contacts
 from mcd.stages.terms import temporal_terms, temporal_weights
 from mcd.tolerances import EPS_LENGTH
 
-__all__ = ["Stage2Config", "Stage2Timings", "Stage2Result", "run_stage2", "sequence_depth_ratio"]
+__all__ = ["Stage2Config", "Stage2Timings", "Stage2Result", "run_stage2", "sequence_depth_ratio", "temporal_outliers"]
 
 _TERMS = ("reprojection", "obs", "un", "temporal_transl", "temporal_orient", "temporal_pose", "prior", "total")
 
@@ -107,6 +107,13 @@ class Stage2Config(DictConfig):
         evenly spaced frames, centred per frame; each frame's translation then matches the scaled
         centroid. Bodies the shape cannot reach (beyond the phenotype box) keep the residual for the
         passes.
+    outlier_window, outlier_distance: a frame whose start of the translation pass (its hits' closed-form
+        translation) lies more than ``outlier_distance`` (m) from the median of the usable frames within
+        ``outlier_window`` frames on either side (at least two of them) has mislabelled or misselected
+        hits: it falls back ("temporal_outlier") and starts from that median. 0.15 m is about three
+        times the fastest motion between two frames of the generated sequences at 5 fps and half
+        the depth error a wrong cluster typically makes (on `standard`, isolated frames 0.3-0.4 m
+        off between neighbours within 5 cm).
     pose_joints: pose joints optimised in the full pass; None = the pose prior's joints (the same
         default as Stage 1's ``fit_joints``). Others keep their Stage-1 value.
     nearest: nearest scene points of E_un: "surface" (closest point on the triangles) or "vertices"
@@ -149,6 +156,8 @@ class Stage2Config(DictConfig):
     lr_gamma: float = 0.3
     optimize_shape: bool = True
     rescale: bool = True
+    outlier_window: int = 2
+    outlier_distance: float = 0.15
     rescale_frames: int = 8
     rescale_iterations: int = 60
     rescale_lr: float = 0.03
@@ -164,7 +173,8 @@ class Stage2Config(DictConfig):
         if not 0.0 <= self.keypoint_min_confidence < 1.0:
             raise ValueError(
                 f"Stage2Config.keypoint_min_confidence: expected in [0, 1), got {self.keypoint_min_confidence}")
-        for name in ("rho_px", "rho_contact_m", "transl_lr", "full_lr", "shape_lr", "lr_gamma", "rescale_lr"):
+        for name in ("rho_px", "rho_contact_m", "transl_lr", "full_lr", "shape_lr", "lr_gamma", "rescale_lr",
+                     "outlier_distance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Stage2Config.{name}: expected > 0, got {getattr(self, name)}")
         for name in ("reprojection_weight", "obs_weight", "un_weight", "temporal_transl_weight",
@@ -175,7 +185,7 @@ class Stage2Config(DictConfig):
         for name in ("transl_iterations", "full_iterations"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
                 raise ValueError(f"Stage2Config.{name}: expected an integer >= 0, got {getattr(self, name)}")
-        for name in ("nearest_every", "chunk_frames", "rescale_frames", "rescale_iterations"):
+        for name in ("nearest_every", "chunk_frames", "rescale_frames", "rescale_iterations", "outlier_window"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"Stage2Config.{name}: expected an integer >= 1, got {getattr(self, name)}")
         if any(not 0.0 < m < 1.0 for m in self.lr_milestones):
@@ -498,6 +508,19 @@ def _initial_translation(pb: _Problem, vertices: torch.Tensor, transl: torch.Ten
     return out
 
 
+def temporal_outliers(transl: np.ndarray, usable: np.ndarray, window: int, distance: float) -> np.ndarray:
+    """(T,) bool: usable frames whose translation (T, 3) is farther than ``distance`` from the median of the
+    usable frames within ``window`` frames on either side (frames with fewer than two such neighbours are
+    kept)."""
+    T = len(transl)
+    out = np.zeros(T, dtype=bool)
+    for t in np.flatnonzero(usable):
+        near = [u for u in range(max(0, t - window), min(T, t + window + 1)) if u != t and usable[u]]
+        if len(near) >= 2:
+            out[t] = np.linalg.norm(transl[t] - np.median(transl[near], axis=0)) > distance
+    return out
+
+
 def _translation_pass(pb: _Problem, params: BodyParams, vertices: torch.Tensor, keypoints3d: torch.Tensor,
                       index: SceneIndex, start: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
     """Adam on (T, 3) translations of rigid bodies, from start (T, 3).
@@ -652,14 +675,18 @@ def run_stage2(
                             None if dist_t is None else dist_t.cpu().numpy(), scene_index, cfg.raycast)
     t_raycast = time.perf_counter() - t0
 
-    obs, un = _contact_pairs(hits, probs, cfg.raycast.contact_threshold, dt)
     kp = kp.clone()
     kp[..., 2] = torch.where(kp[..., 2] > cfg.keypoint_min_confidence, kp[..., 2], torch.zeros_like(kp[..., 2]))
     fit_model = _fit_model(body_model, cfg)
     prior = pose_prior_for(fit_model).to(dt)
-    pb = _Problem(keypoints=kp, K=K_t, dist=dist_t, obs=obs, un=un, surface=_SurfaceMap.build(body_model, fit_model),
-                  prior=prior, neutral_shape=fit_model.default_shape().to(dt), cfg=cfg)
+    surface = _SurfaceMap.build(body_model, fit_model)
 
+    def problem(hits):
+        obs, un = _contact_pairs(hits, probs, cfg.raycast.contact_threshold, dt)
+        return _Problem(keypoints=kp, K=K_t, dist=dist_t, obs=obs, un=un, surface=surface, prior=prior,
+                        neutral_shape=fit_model.default_shape().to(dt), cfg=cfg)
+
+    pb = problem(hits)
     # One shape for the sequence: the translation pass moves rigid bodies of that shape.
     t0 = time.perf_counter()
     start_params = params.replace(shape=params.shape.mean(0).expand(T, -1).clone())
@@ -670,6 +697,15 @@ def run_stage2(
     with torch.no_grad():
         body_shared = fit_model(start_params)
     init = _initial_translation(pb, body_shared.vertices, start_params.transl)
+    usable = np.array([h.usable for h in hits])
+    outliers = temporal_outliers(init.cpu().numpy(), usable, cfg.outlier_window, cfg.outlier_distance)
+    if outliers.any():
+        for t in np.flatnonzero(outliers):
+            hits[t] = empty_hits("temporal_outlier", hits[t].counts)
+            near = [u for u in range(max(0, t - cfg.outlier_window), min(T, t + cfg.outlier_window + 1))
+                    if usable[u] and not outliers[u]]
+            init[t] = init[near].median(0).values if near else start_params.transl[t]
+        pb = problem(hits)
     transl, hist_t = _translation_pass(pb, start_params, body_shared.vertices, body_shared.keypoints, scene_index,
                                        init)
     t_transl = time.perf_counter() - t0

@@ -10,9 +10,19 @@ Degrees of freedom (``MjcfOptions.dof``):
 
 * ``"trilinear"`` / ``"quadratic"`` (default trilinear): the flex vertices (the full-resolution
   surface, which is what collides and what the scene mesh reads) are interpolated from a
-  background grid of nodes about ``node_spacing`` apart (cells of ``order * node_spacing``);
-  an indentation is resolved at the node spacing, and the cost depends mostly on the number
-  of nodes and flex vertices, not on the number of tetrahedra.
+  background grid of nodes (cells of ``order`` node spacings): ``node_spacing`` apart along
+  a part's two longest local axes (its surface, where a body presses) and
+  ``thickness_spacing`` along its shortest one. An indentation is resolved at the node
+  spacing, and the cost depends mostly on the number of nodes and flex vertices, not on the
+  number of tetrahedra. Why 5 cm along the surface and 10 cm through the thickness
+  (trilinear; sofa seat, 67 kg adult, last sit-down frame; /tmp/team/physics): on 10 cm
+  cells the cushion sinks bilinearly between nodes and sags in the gap between the
+  buttocks, so the body vertices below the rest seat surface lie a median 6.8 mm from the
+  deformed surface (69 % within 1 cm, 93 body vertices within 1 cm of the soft parts); on
+  5 cm x 5 cm x 1 cell (0.14 m) they lie 3.3 mm away (85 %, 118 vertices). Finer surface
+  spacing (4, 3, 2.5 cm) or more cells through the thickness (5 cm cubes) gain at most
+  0.5 pp... see below, at 1.1-2.7x the cost; 5 cm surface cells keep 4.7 simulated frames/s
+  against 6.6 on 10 cm cells.
 * ``"full"``: three dofs per tet node: exact locality but the cost grows with the mesh and
   light vertices make contacts soft; only practical for coarse meshes.
 
@@ -71,8 +81,9 @@ class MjcfOptions:
     timestep: s, 1-4 ms suits the discrete integrator (4 ms settles a block on a cushion as
     well as 2 ms in half the steps). solver: "CG" or "Newton".
     tolerance, iterations: constraint solver. dof: "trilinear", "quadratic" or "full".
-    node_spacing: distance (m) between background-grid nodes of interpolated dofs (a cell
-    spans ``order`` node spacings); ignored for "full". contact_solref, contact_solimp,
+    node_spacing: distance (m) between background-grid nodes of interpolated dofs along a
+    soft part's two longest local axes; thickness_spacing: along its shortest local axis
+    (a cell spans ``order`` node spacings; both ignored for "full"). contact_solref, contact_solimp,
     friction: flex contacts (MuJoCo silently raises a solref time constant below two
     timesteps, so it must be >= 2 * timestep).
     flex_radius: collision thickness of flex elements (m). activelayers: tet layers below
@@ -85,7 +96,8 @@ class MjcfOptions:
     tolerance: float = 1e-6
     iterations: int = 100
     dof: str = "trilinear"
-    node_spacing: float = 0.1
+    node_spacing: float = 0.05
+    thickness_spacing: float = 0.2
     contact_solref: tuple[float, float] = (0.008, 1.0)
     contact_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     friction: float = 0.8
@@ -109,8 +121,9 @@ class MjcfOptions:
             raise ValueError(f"MjcfOptions.tolerance: expected > 0, got {self.tolerance!r}")
         if not (isinstance(self.iterations, int) and self.iterations >= 1):
             raise ValueError(f"MjcfOptions.iterations: expected an integer >= 1, got {self.iterations!r}")
-        if not self.node_spacing > 0:
-            raise ValueError(f"MjcfOptions.node_spacing: expected > 0 m, got {self.node_spacing!r}")
+        for name in ("node_spacing", "thickness_spacing"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"MjcfOptions.{name}: expected > 0 m, got {getattr(self, name)!r}")
         if not self.flex_radius >= 0:
             raise ValueError(f"MjcfOptions.flex_radius: expected >= 0 m, got {self.flex_radius!r}")
         if not (isinstance(self.activelayers, int) and self.activelayers >= 1):
@@ -139,9 +152,12 @@ def flex_id(model: mujoco.MjModel, part: SoftPart) -> int:
 
 
 def part_cellcount(part: SoftPart, options: MjcfOptions) -> tuple[int, int, int]:
-    """Background-grid cells per local axis of an interpolated flex (at least 1 each)."""
+    """Background-grid cells per local axis of an interpolated flex (at least 1 each):
+    ``node_spacing`` along the part's two longest axes, ``thickness_spacing`` along the shortest."""
     extent = part.tet.nodes.max(axis=0) - part.tet.nodes.min(axis=0)
-    n = np.maximum(np.rint(extent / (options.node_spacing * max(options.order, 1))).astype(int), 1)
+    spacing = np.full(3, options.node_spacing)
+    spacing[np.argmin(extent)] = options.thickness_spacing
+    n = np.maximum(np.rint(extent / (spacing * max(options.order, 1))).astype(int), 1)
     return int(n[0]), int(n[1]), int(n[2])
 
 
