@@ -14,15 +14,17 @@ Degrees of freedom (``MjcfOptions.dof``):
   a part's two longest local axes (its surface, where a body presses) and
   ``thickness_spacing`` along its shortest one. An indentation is resolved at the node
   spacing, and the cost depends mostly on the number of nodes and flex vertices, not on the
-  number of tetrahedra. Why 5 cm along the surface and 10 cm through the thickness
-  (trilinear; sofa seat, 67 kg adult, last sit-down frame; /tmp/team/physics): on 10 cm
-  cells the cushion sinks bilinearly between nodes and sags in the gap between the
-  buttocks, so the body vertices below the rest seat surface lie a median 6.8 mm from the
-  deformed surface (69 % within 1 cm, 93 body vertices within 1 cm of the soft parts); on
-  5 cm x 5 cm x 1 cell (0.14 m) they lie 3.3 mm away (85 %, 118 vertices). Finer surface
-  spacing (4, 3, 2.5 cm) or more cells through the thickness (5 cm cubes) gain at most
-  0.5 pp... see below, at 1.1-2.7x the cost; 5 cm surface cells keep 4.7 simulated frames/s
-  against 6.6 on 10 cm cells.
+  number of tetrahedra. Why 5 cm along the surface and 20 cm through the thickness (one
+  cell through a sofa cushion, mattress or back cushion; measured with trilinear dofs,
+  67 kg adult, last frame of a 30-frame sit-down on the default sofa): on 10 cm cells
+  the cushion sinks bilinearly between nodes and sags into the gap between the buttocks,
+  so the body vertices below the rest seat surface lie a median 6.8 mm from the deformed
+  surface (69 % within 1 cm; 93 body vertices within 1 cm of the soft parts); on 5 cm
+  cells 3.3 mm (85 %; 118). 4, 3 and 2.5 cm cells give 88-89 % and 125-127 vertices,
+  5 cm cubes (3 cells through the cushion) 90 % and 127, at 1.1-2.4x the dofs: what is
+  left is the elastic rim of the dent, not the grid. Cost: 4.3 simulated frames/s against
+  5.4 with 10 cm cubes (bench_physics, 2 cores). Lying on the bed: 193 -> 246 body
+  vertices within 1 cm, on the beanbag 125 -> 177.
 * ``"full"``: three dofs per tet node: exact locality but the cost grows with the mesh and
   light vertices make contacts soft; only practical for coarse meshes.
 
@@ -68,6 +70,9 @@ SCENE_RIGID_BIT, SCENE_SOFT_BIT, BODY_BIT = 1, 2, 4
 BODY_CONTYPE = BODY_BIT
 BODY_CONAFFINITY = SCENE_RIGID_BIT | SCENE_SOFT_BIT
 
+#: Custom numeric of the scene MJCF carrying MjcfOptions.flex_damping (applied by compile_scene).
+FLEX_DAMPING_NUMERIC = "flex_damping"
+
 _DOFS = ("full", "trilinear", "quadratic")
 _SOLVERS = ("CG", "Newton")
 _SECTIONS = ("compiler", "option", "size", "default", "asset", "worldbody", "deformable", "contact",
@@ -87,7 +92,13 @@ class MjcfOptions:
     friction: flex contacts (MuJoCo silently raises a solref time constant below two
     timesteps, so it must be >= 2 * timestep).
     flex_radius: collision thickness of flex elements (m). activelayers: tet layers below
-    the flex surface that collide. gravity: (3,) m/s^2. memory: MuJoCo arena size (e.g.
+    the flex surface that collide. flex_damping: viscous damping on every flex degree of
+    freedom (N s/m): it stops slow free oscillations of single surface vertices far from a
+    body, and the fast oscillation of the light nodes of background cells that a rounded
+    part (the beanbag) barely fills, which grows without it on 5-7 cm cells; it vanishes at
+    rest, so the equilibrium stays. MuJoCo refuses joint damping on flex nodes in the XML,
+    so :func:`scene_to_mjcf` records it as the custom numeric ``flex_damping`` and
+    :func:`compile_scene` applies it. gravity: (3,) m/s^2. memory: MuJoCo arena size (e.g.
     "256M"); None lets MuJoCo size it (raise it if mjWARN_CNSTRFULL / CONTACTFULL appear).
     """
 
@@ -103,6 +114,7 @@ class MjcfOptions:
     friction: float = 0.8
     flex_radius: float = 0.001
     activelayers: int = 2
+    flex_damping: float = 2.0
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     memory: str | None = None
 
@@ -124,6 +136,8 @@ class MjcfOptions:
         for name in ("node_spacing", "thickness_spacing"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MjcfOptions.{name}: expected > 0 m, got {getattr(self, name)!r}")
+        if not (np.isfinite(self.flex_damping) and self.flex_damping >= 0):
+            raise ValueError(f"MjcfOptions.flex_damping: expected a finite value >= 0 (N s/m), got {self.flex_damping!r}")
         if not self.flex_radius >= 0:
             raise ValueError(f"MjcfOptions.flex_radius: expected >= 0 m, got {self.flex_radius!r}")
         if not (isinstance(self.activelayers, int) and self.activelayers >= 1):
@@ -244,6 +258,9 @@ def scene_to_mjcf(build: SceneBuild, options: MjcfOptions | None = None, body_xm
             ET.SubElement(world, "geom", type="cylinder", size=_fmt([r, h / 2]), **common)
     for part in build.soft_parts:
         _flex_xml(world, part, o)
+    if build.soft_parts and o.flex_damping > 0:
+        custom = ET.SubElement(root, "custom")
+        ET.SubElement(custom, "numeric", name=FLEX_DAMPING_NUMERIC, data=_fmt([o.flex_damping]))
 
     fragments = [("asset", body_assets, "body_assets"), ("worldbody", body_xml, "body_xml")]
     fragments += [(name, text, f"extra[{name!r}]") for name, text in extra.items()]
@@ -272,12 +289,18 @@ class CompiledScene(NamedTuple):
 def compile_scene(xml: str) -> CompiledScene:
     """Compile an MJCF string; the data is at the initial state after ``mj_forward``.
 
-    Raises ValueError with MuJoCo's message if the XML does not compile.
+    Adds the custom numeric ``flex_damping`` (N s/m, see :class:`MjcfOptions`) to the damping
+    of every flex degree of freedom. Raises ValueError with MuJoCo's message if the XML does
+    not compile.
     """
     try:
         model = mujoco.MjModel.from_xml_string(xml)
     except ValueError as err:
         raise ValueError(f"MJCF does not compile: {err}") from None
+    nid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, FLEX_DAMPING_NUMERIC)
+    if nid >= 0:
+        flex_bodies = np.union1d(model.flex_nodebodyid, model.flex_vertbodyid)
+        model.dof_damping[np.isin(model.dof_bodyid, flex_bodies)] += model.numeric_data[model.numeric_adr[nid]]
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     return CompiledScene(model, data)

@@ -9,7 +9,8 @@
    the sphere proxy of ``synth.physics.proxies`` and the mass of the body's volume.
 3. Per frame the proxy spheres move in place to the frame's pose (no recompilation) and
    the support settles under gravity until quasi-static equilibrium
-   (``synth.physics.settle``); the state carries over to the next frame.
+   (``synth.physics.settle``); the state carries over to the next frame (the body is
+   raised first where the carried-over offset would start the new pose below the floor).
 4. Per frame the deformed scene is read in rest-mesh order, the body is lifted or lowered
    by the settled slide offset, contacts and penetration are measured on the
    full-resolution body, and a certificate is issued (``synth.physics.certificate``).
@@ -42,6 +43,8 @@ from synth.scenes.build import SceneBuild
 __all__ = ["SimConfig", "BodySimulation", "FrameResult", "simulate_sequence", "check_motion_in_scene"]
 
 _FAILURE_MODES = ("raise", "record")
+#: A resting foot presses into the floor by about a millimetre of contact softness: no lift for that.
+_FLOOR_SLACK = 0.002
 
 
 @dataclass(frozen=True)
@@ -51,11 +54,9 @@ class SimConfig:
     mjcf: scene model options (timestep, solver, flex dofs...); the 4 ms default step halves
     the settling cost against 2 ms with the same equilibria. settle: per-frame loop.
     support: scene support surface the motion is anchored to (None: the motion's own).
-    n_spheres: proxy spheres on the body. body_damping: slide-joint damping (N s/m).
-    flex_damping: viscous damping added to every flex degree of freedom (N s/m); it stops
-    slow free oscillations of single surface vertices far from the body that otherwise
-    keep a frame from certifying. Both dampings speed settling and vanish at rest, so
-    they leave the equilibrium alone. contact_distance: body/scene contact labels (m).
+    n_spheres: proxy spheres on the body. body_damping: slide-joint damping (N s/m); like
+    the flexes' damping (``MjcfOptions.flex_damping``) it speeds settling and vanishes at
+    rest, so it leaves the equilibrium alone. contact_distance: body/scene contact labels (m).
     max_rigid_penetration: deepest the imposed pose may sink into rigid furniture (m)
     before the motion is refused as not fitting the scene. on_failure: "raise" a
     SimulationError at the first uncertified frame, or "record" it in the certificates.
@@ -66,7 +67,6 @@ class SimConfig:
     support: str | None = None
     n_spheres: int = 2000
     body_damping: float = 1000.0
-    flex_damping: float = 2.0
     contact_distance: float = CONTACT_DISTANCE
     max_rigid_penetration: float = 0.03
     on_failure: str = "raise"
@@ -78,7 +78,7 @@ class SimConfig:
             raise TypeError(f"SimConfig.settle: expected SettleConfig, got {type(self.settle).__name__}")
         if not (isinstance(self.n_spheres, int) and self.n_spheres >= 10):
             raise ValueError(f"SimConfig.n_spheres: expected an integer >= 10, got {self.n_spheres!r}")
-        for name in ("body_damping", "flex_damping", "contact_distance", "max_rigid_penetration"):
+        for name in ("body_damping", "contact_distance", "max_rigid_penetration"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"SimConfig.{name}: expected a finite value >= 0, got {v!r}")
@@ -162,19 +162,40 @@ class BodySimulation:
         self.xml = scene_to_mjcf(scene_build, config.mjcf, body_xml=body.body_xml)
         self.model, self.data = compile_scene(self.xml)
         self.body = BodyHandle.from_model(self.model, body.body_name, body.joint_name)
-        self.model.dof_damping[self.model.dof_bodyid != self.body.body_id] += config.flex_damping
         self.body_faces = proxies.faces
         self.rest_vertices = scene_build.mesh.vertices
         self._soft = scene_build.mesh.deformable
         self._centers = first.centers
+        floor = [p for p in scene_build.rigid_parts if p.label == "floor"]
+        self._floor_top = float(scene_build.mesh.vertices[floor[0].vertex_index, 2].max()) if floor else None
         self.frames_done = 0
         self.total_steps = 0
+
+    def _keep_above_floor(self, centers: np.ndarray) -> None:
+        """Raise the slide offset carried over from the last frame so that no proxy sphere of
+        the new pose (centers (P, 3) at offset 0) starts below the floor.
+
+        After a deep sink (15-20 cm into a beanbag) the carried-over offset puts the feet of
+        a person standing up through the floor box, whose contacts then push them out through
+        its bottom and the body falls (standard preset seq0009, get_up: p99 penetration
+        36-49 mm from the standing frames on in three of its four attempts; 30/30 certified
+        with the lift).
+        """
+        if self._floor_top is None:
+            return
+        lowest = self._floor_top - float(np.min(centers[:, 2] - self.proxies.radii))
+        adr = self.body.qpos_adr
+        if self.data.qpos[adr] < lowest - _FLOOR_SLACK:
+            self.data.qpos[adr] = lowest
+            self.data.qvel[self.body.dof_adr] = 0.0
+            mujoco.mj_forward(self.model, self.data)
 
     def step(self, vertices: np.ndarray) -> FrameResult:
         """Impose the pose with body vertices (V, 3) (world, before settling) and settle."""
         cfg = self.config
         t = self.frames_done
         target = self.proxies.proxy(vertices).centers
+        self._keep_above_floor(target)
         settle = cfg.settle if t else replace(cfg.settle, max_steps=cfg.settle.first_max_steps)
         res = settle_frame(self.model, self.data, self.body, self._centers, target, settle, frame=t)
         self._centers = target
@@ -280,7 +301,7 @@ def simulate_sequence(scene_build: SceneBuild, body_model: BodyModel, motion: Mo
         dof=o.dof, mjcf=asdict(o), materials=materials,
         furniture_type=scene_build.furniture_type, support=support, motion=motion.name, motion_meta=motion.meta,
         fps=motion.fps, seed=int(seed), body_mass=proxies.mass, body_weight=sim.body.weight,
-        n_spheres=len(proxies.vertex_ids), body_damping=config.body_damping, flex_damping=config.flex_damping,
+        n_spheres=len(proxies.vertex_ids), body_damping=config.body_damping, flex_damping=o.flex_damping,
         settle=asdict(config.settle),
         settle_offsets=offsets.tolist(), total_steps=sim.total_steps, wall_time=wall, sim_time=t_sim,
         frames_per_second=T / max(t_sim, 1e-12), steps_per_second=sim.total_steps / max(t_sim, 1e-12),
