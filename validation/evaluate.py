@@ -189,7 +189,13 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
         if result.coord_frame == "camera":
             c2w = np.linalg.inv(seq.camera.world_to_camera)
             hits = hits @ c2w[:3, :3].T + c2w[:3, 3]
-        pool.hit_err.append(metrics.hit_error(hits, result.hit_frames, gV, gt.body_contact, scene.vertices,
+        gt_contact_v = np.asarray(gt.body_contact, dtype=bool)
+        if gt_contact_v.shape[1] != gV.shape[1]:
+            # Labelled on another resolution (the quick preset's low-res body): carry them to gV's.
+            gt_contact_v = transfer_vertex_labels(
+                gt_contact_v, model_for_vertex_count(gt.body.model, gt_contact_v.shape[1]),
+                model_for_vertex_count(gt.body.model, gV.shape[1]))
+        pool.hit_err.append(metrics.hit_error(hits, result.hit_frames, gV, gt_contact_v, scene.vertices,
                                               gt.scene_contact))
 
 

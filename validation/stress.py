@@ -444,11 +444,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"mcd stress: {exc}", file=sys.stderr)
         return 2
     c = report.content
-    print(f"{'method':<10}" + "".join(f"{lv:>12g}" for lv in c["levels"]) + "   (PJE mm / non-collision %)")
+    print(f"{'method':<10}" + "".join(f"{lv:>14g}" for lv in c["levels"]) + "   (PJE mm / non-collision %)")
     for m in ordered_methods(c["results"]):
         cells = [("-" if r["pje_mm"] is None else f"{r['pje_mm']:.1f}") + "/" +
                  ("-" if r["non_collision_pct"] is None else f"{r['non_collision_pct']:.1f}") for r in c["results"][m]]
-        print(f"{m:<10}" + "".join(f"{x:>12}" for x in cells))
+        print(f"{m:<10}" + "".join(f"{x:>14}" for x in cells))
     for t in c["targets"]:
         if t["holds"] is False:
             print(f"[mcd stress] target not met at {c['axis']} = {t['level']:g}: {t['target']}")
