@@ -514,6 +514,8 @@ def test_rescaled_start_scales_the_bodies_about_the_camera_centre(low_body):
         # The body itself grows by the ratio: vertices match the scaled ones to a few percent of its size.
         err = (v1 - ratio * v0).norm(dim=-1).mean()
         assert float(err) < 0.015, (ratio, float(err))
+    # No phenotype makes the body twice as large: hits asking for it are not contacts.
+    assert _rescaled_start(low_body, p, 2.0, cfg) is None
 
 
 def test_temporal_outliers_flag_an_isolated_jump_only():

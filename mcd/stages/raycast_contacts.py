@@ -72,7 +72,7 @@ __all__ = [
 
 #: Outcome of a frame, in funnel order; every status but "ok" makes Stage 2 fall back for that frame.
 FRAME_STATUSES = ("ok", "no_mask", "no_contacts", "no_visible_contacts", "no_hits", "all_filtered",
-                  "temporal_outlier")
+                  "temporal_outlier", "implausible_scale")
 
 _NEAREST_KINDS = ("surface", "vertices")
 

@@ -105,8 +105,14 @@ class Stage2Config(DictConfig):
         0.4-0.6 m on the sequences of tall people). The shape is fitted by Adam (``rescale_iterations``
         at ``rescale_lr``, inside the shape bounds) to the scaled vertices of ``rescale_frames``
         evenly spaced frames, centred per frame; each frame's translation then matches the scaled
-        centroid. Bodies the shape cannot reach (beyond the phenotype box) keep the residual for the
-        passes.
+        centroid. When the fitted shape's size (mean distance of the vertices to their centroid) misses
+        the ratio by more than ``rescale_tolerance`` (5%), no body of the model is that large or small:
+        the hits are not contacts (with 5% of the body's vertices mislabelled as contacts at random,
+        the front-most hits of a sofa sequence lay on the wall behind and asked for 1.69x), and every
+        frame falls back ("implausible_scale") instead of being registered to them. The same happens
+        outside ``rescale_range`` (0.7-1.4): Stage 1 fits a body near the neutral phenotype (about
+        1.7 m), so that is 1.2-2.4 m, while Anny's phenotype box reaches from a baby to a giant
+        (0.33x and 1.6x were both fitted); on `standard` the true ratios are 0.89-1.26.
     outlier_window, outlier_distance: a frame whose start of the translation pass (its hits' closed-form
         translation) lies more than ``outlier_distance`` (m) from the median of the usable frames within
         ``outlier_window`` frames on either side (at least two of them) has mislabelled or misselected
@@ -161,6 +167,8 @@ class Stage2Config(DictConfig):
     rescale_frames: int = 8
     rescale_iterations: int = 60
     rescale_lr: float = 0.03
+    rescale_tolerance: float = 0.05
+    rescale_range: tuple[float, float] = (0.7, 1.4)
     pose_joints: tuple[str, ...] | None = None
     nearest: str = "surface"
     nearest_every: int = 5
@@ -174,7 +182,7 @@ class Stage2Config(DictConfig):
             raise ValueError(
                 f"Stage2Config.keypoint_min_confidence: expected in [0, 1), got {self.keypoint_min_confidence}")
         for name in ("rho_px", "rho_contact_m", "transl_lr", "full_lr", "shape_lr", "lr_gamma", "rescale_lr",
-                     "outlier_distance"):
+                     "outlier_distance", "rescale_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Stage2Config.{name}: expected > 0, got {getattr(self, name)}")
         for name in ("reprojection_weight", "obs_weight", "un_weight", "temporal_transl_weight",
@@ -188,6 +196,9 @@ class Stage2Config(DictConfig):
         for name in ("nearest_every", "chunk_frames", "rescale_frames", "rescale_iterations", "outlier_window"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"Stage2Config.{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.rescale_range[0] <= 1.0 <= self.rescale_range[1]:
+            raise ValueError(f"Stage2Config.rescale_range: expected (low, high) with 0 < low <= 1 <= high, got "
+                             f"{self.rescale_range}")
         if any(not 0.0 < m < 1.0 for m in self.lr_milestones):
             raise ValueError(f"Stage2Config.lr_milestones: expected fractions in (0, 1), got {self.lr_milestones}")
         if self.nearest not in ("surface", "vertices"):
@@ -459,8 +470,9 @@ def sequence_depth_ratio(hits: list[FrameHits]) -> float | None:
     return float(np.median(ratios)) if ratios else None
 
 
-def _rescaled_start(model: BodyModel, params: BodyParams, ratio: float, cfg: Stage2Config) -> BodyParams:
-    """Bodies of one shared shape closest to ``params`` (T, ...) scaled by ``ratio`` about the camera centre.
+def _rescaled_start(model: BodyModel, params: BodyParams, ratio: float, cfg: Stage2Config) -> BodyParams | None:
+    """Bodies of one shared shape closest to ``params`` (T, ...) scaled by ``ratio`` about the camera centre,
+    or None when no shape of the model reaches that size (within ``cfg.rescale_tolerance``).
 
     Pose and orientation are kept; the shape is fitted on the centred vertices of ``cfg.rescale_frames``
     evenly spaced frames, then each frame's translation matches the scaled centroid.
@@ -483,6 +495,11 @@ def _rescaled_start(model: BodyModel, params: BodyParams, ratio: float, cfg: Sta
         opt.step()
         with torch.no_grad():
             shape.clamp_(lo, hi)
+    with torch.no_grad():
+        v = model(sub.replace(shape=shape.expand(len(frames), -1))).vertices
+        reached = float((v - v.mean(1, keepdim=True)).norm(dim=-1).mean() / target.norm(dim=-1).mean()) * ratio
+    if abs(reached / ratio - 1.0) > cfg.rescale_tolerance:
+        return None
     shape = shape.detach().expand(T, -1).clone()
     with torch.no_grad():
         centroid_old = torch.cat([model(params.index(slice(a, a + cfg.chunk_frames))).vertices.mean(1)
@@ -691,8 +708,15 @@ def run_stage2(
     t0 = time.perf_counter()
     start_params = params.replace(shape=params.shape.mean(0).expand(T, -1).clone())
     ratio = sequence_depth_ratio(hits) if cfg.rescale else None
-    if ratio is not None:
-        start_params = _rescaled_start(fit_model, start_params, ratio, cfg)
+    plausible = ratio is not None and cfg.rescale_range[0] <= ratio <= cfg.rescale_range[1]
+    rescaled = _rescaled_start(fit_model, start_params, ratio, cfg) if plausible else None
+    if rescaled is not None:
+        start_params = rescaled
+    elif ratio is not None:
+        # The hits ask for a body size no shape has: they are not contacts (mislabelled vertices seen
+        # against the walls behind), so no frame is registered to them.
+        hits = [empty_hits("implausible_scale", h.counts) if h.usable else h for h in hits]
+        pb = problem(hits)
     shape = start_params.shape[0]
     with torch.no_grad():
         body_shared = fit_model(start_params)
