@@ -162,13 +162,13 @@ class Stage2Config(DictConfig):
     lr_gamma: float = 0.3
     optimize_shape: bool = True
     rescale: bool = True
-    outlier_window: int = 2
-    outlier_distance: float = 0.15
     rescale_frames: int = 8
     rescale_iterations: int = 60
     rescale_lr: float = 0.03
     rescale_tolerance: float = 0.05
     rescale_range: tuple[float, float] = (0.7, 1.4)
+    outlier_window: int = 2
+    outlier_distance: float = 0.15
     pose_joints: tuple[str, ...] | None = None
     nearest: str = "surface"
     nearest_every: int = 5
