@@ -407,12 +407,16 @@ def test_fallback_frames_are_flagged_and_finite(seated: SeatedScene):
     assert torch.equal(again.params.transl, res.params.transl)  # deterministic
 
 
-def test_all_frames_falling_back_keeps_stage1_finite(seated: SeatedScene):
+def test_all_frames_falling_back_keeps_stage1(seated: SeatedScene):
+    """Without one usable frame there is nothing to register: Stage 1 comes back bitwise."""
     s = seated
     cfg = Stage2Config(transl_iterations=5, full_iterations=2)
     res = run_stage2(s.stage1, s.keypoints, np.zeros_like(s.masks), s.probs, s.scene_cam, s.K, None, s.model, cfg)
     assert res.flags == ["no_mask"] and res.fallback.all()
-    assert torch.isfinite(res.params.transl).all()
+    for name in ("shape", "pose", "global_orient", "transl"):
+        assert torch.equal(getattr(res.params, name), getattr(s.stage1, name).to(getattr(res.params, name).dtype))
+    assert all(np.isfinite(v).all() for v in res.losses.values())
+    assert len(res.history["translation"]) == len(res.history["full"]) == 0
 
 
 def test_run_stage2_input_errors(seated: SeatedScene):

@@ -249,6 +249,14 @@ def test_ray_hits_move_with_their_triangles(body):
     assert res.flags[1] == ["stage2_fallback"] and res.flags[0] == []
     with pytest.raises(ValueError, match="pass None with a Stage2Result"):
         run_stage3(s2, keypoints, probs, scene, K, None, body, hits=hits)
+    # A sequence Stage 2 placed nowhere is left as it came, though its bodies sink 3 cm into the seat.
+    unplaced = dataclasses.replace(s2, hits=[dataclasses.replace(h, status="no_hits") for h in hits],
+                                   fallback=np.array([True, True]), flags=["no_hits", "no_hits"])
+    res = run_stage3(unplaced, keypoints, probs, scene, K, None, body, Stage3Config(iterations=3))
+    for name in ("pose", "global_orient", "transl"):
+        assert torch.equal(getattr(res.params, name), getattr(params, name))
+    np.testing.assert_array_equal(res.scene_vertices, np.broadcast_to(scene.vertices, res.scene_vertices.shape))
+    assert res.flags == [["no_deformable_contact", "stage2_fallback"]] * 2
 
 
 # ----------------------------------------------------------------------------- the alternation

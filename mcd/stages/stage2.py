@@ -24,7 +24,7 @@ rigid, so vertices move with the translation and no body-model evaluation is nee
 translation, orientation, pose and one shape shared by the sequence. A frame whose raycast gives no usable hit (``FrameHits.status`` != "ok") keeps only
 E_J, the temporal terms and the priors — Stage 1 plus temporal coupling — and is flagged (E_un
 too is off there: without hits the Stage-1 depth may be far off, and nearest points from there
-are not contacts).
+are not contacts). A sequence without a single usable frame keeps its Stage-1 bodies unchanged.
 
 Shapes: T frames, V body vertices, P pose joints, S shape size, H x W image, M hits.
 """
@@ -230,7 +230,8 @@ class Stage2Timings:
 class Stage2Result:
     """Stage-2 bodies and diagnostics of T frames.
 
-    params: BodyParams (T, ...) in the camera frame; shape is the same row for every frame.
+    params: BodyParams (T, ...) in the camera frame; shape is the same row for every frame (Stage 1's
+        rows when no frame was usable: then params are Stage 1's).
     hits: T FrameHits, the scene contacts each frame was registered to.
     fallback: (T,) bool, frames without usable hits (Stage 1 + temporal terms only).
     flags: T strings, ``FrameHits.status`` ("ok" or why the frame fell back).
@@ -574,7 +575,8 @@ def _translation_pass(pb: _Problem, params: BodyParams, vertices: torch.Tensor, 
 @dataclass
 class _Variables:
     """Optimised tensors of the full pass: transl (T, 3), orient (T, 3), pose_sel (T, J, 3) of the
-    optimised joints (indices pose_index into the P pose joints), shape (S,) shared."""
+    optimised joints (indices pose_index into the P pose joints), shape (S,) shared, or (T, S) when
+    Stage 1's bodies are kept as they are."""
 
     transl: torch.Tensor
     orient: torch.Tensor
@@ -587,8 +589,11 @@ class _Variables:
         """(b - a, P, 3) full pose of frames a..b-1."""
         return self.pose_base[a:b].index_copy(1, self.pose_index, self.pose_sel[a:b])
 
+    def shape_rows(self, a: int, b: int) -> torch.Tensor:
+        return self.shape.expand(b - a, -1) if self.shape.ndim == 1 else self.shape[a:b]
+
     def params(self, a: int, b: int) -> BodyParams:
-        return BodyParams(shape=self.shape.expand(b - a, -1), pose=self.pose(a, b),
+        return BodyParams(shape=self.shape_rows(a, b), pose=self.pose(a, b),
                           global_orient=self.orient[a:b], transl=self.transl[a:b])
 
 
@@ -601,7 +606,7 @@ def _chunk_energy(pb: _Problem, var: _Variables, model: BodyModel, a: int, b: in
     if index is not None:
         _refresh_un_targets(pb, ru, v_un, index)
     terms = _data_terms(pb, a, b, v_obs, v_un, out.keypoints)
-    terms["prior"] = _prior_term(pb, var.pose(a, b), var.shape.expand(b - a, -1), var.pose_base[a:b])
+    terms["prior"] = _prior_term(pb, var.pose(a, b), var.shape_rows(a, b), var.pose_base[a:b])
     return terms
 
 
@@ -730,20 +735,28 @@ def run_stage2(
                     if usable[u] and not outliers[u]]
             init[t] = init[near].median(0).values if near else start_params.transl[t]
         pb = problem(hits)
-    transl, hist_t = _translation_pass(pb, start_params, body_shared.vertices, body_shared.keypoints, scene_index,
-                                       init)
-    t_transl = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
     joints = list(prior.joint_names) if cfg.pose_joints is None else list(cfg.pose_joints)
     pose_index = torch.as_tensor(fit_model.pose_index(joints), dtype=torch.long)
-    var = _Variables(transl=transl.clone().requires_grad_(True),
-                     orient=params.global_orient.clone().requires_grad_(True),
-                     pose_sel=params.pose[:, pose_index].clone().requires_grad_(True),
-                     shape=shape.clone().requires_grad_(cfg.optimize_shape),
-                     pose_index=pose_index, pose_base=params.pose)
-    hist_f = _full_pass(pb, var, fit_model, scene_index)
-    t_full = time.perf_counter() - t0
+    if not any(h.usable for h in hits):
+        # Without a single scene contact the passes only smooth Stage 1 over time and average its
+        # shape, which does not fix its depth: on the 10 px keypoint-noise stress level that made
+        # PJE 2.6% worse than Stage 1. The sequence keeps Stage 1's bodies, every frame flagged.
+        var = _Variables(transl=params.transl, orient=params.global_orient, pose_sel=params.pose[:, pose_index],
+                         shape=params.shape, pose_index=pose_index, pose_base=params.pose)
+        hist_t, hist_f, t_full = np.zeros(0), np.zeros(0), 0.0
+        t_transl = time.perf_counter() - t0
+    else:
+        transl, hist_t = _translation_pass(pb, start_params, body_shared.vertices, body_shared.keypoints,
+                                           scene_index, init)
+        t_transl = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        var = _Variables(transl=transl.clone().requires_grad_(True),
+                         orient=params.global_orient.clone().requires_grad_(True),
+                         pose_sel=params.pose[:, pose_index].clone().requires_grad_(True),
+                         shape=shape.clone().requires_grad_(cfg.optimize_shape),
+                         pose_index=pose_index, pose_base=params.pose)
+        hist_f = _full_pass(pb, var, fit_model, scene_index)
+        t_full = time.perf_counter() - t0
 
     with torch.no_grad():
         final = var.params(0, T).detach()

@@ -232,7 +232,8 @@ class Stage3Result:
     deformed: (T,) bool, frames whose scene moved. flags: T lists of strings, empty when nothing is to
     report: "no_deformable_contact" (no control on a deformable part at the final update: the frame's
     scene is the rest scene), "unanchored_movable_area" (see ``Stage3Diagnostics.n_unanchored``),
-    "stage2_fallback" (Stage 2 found no usable hit: no E_obs or E_un, as in Stage 2).
+    "stage2_fallback" (Stage 2 found no usable hit: no E_obs or E_un, as in Stage 2; when every frame
+    is, the bodies are returned unchanged and the scene at rest).
     diagnostics: Stage3Diagnostics.
     """
 
@@ -912,10 +913,14 @@ def run_stage3(
     opt = torch.optim.Adam(groups)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     shape_lo, shape_hi = (0.0, 1.0) if body_model.name == "anny" else (-np.inf, np.inf)
-    history = np.zeros(cfg.iterations)
+    # A sequence Stage 2 could not place (no usable hit in any frame) has no contact to deform the
+    # scene with or to refine the pose against: it is left as it came.
+    placed = not pb.fallback.all()
+    iterations = cfg.iterations if placed else 0
+    history = np.zeros(iterations)
     t_arap = 0.0
     t_loop = time.perf_counter()
-    for it in range(cfg.iterations):
+    for it in range(iterations):
         if it % cfg.arap_every == 0:
             t0 = time.perf_counter()
             pb.update_scene(var)
@@ -927,7 +932,7 @@ def run_stage3(
         if cfg.optimize_shape:
             with torch.no_grad():
                 var.shape.clamp_(shape_lo, shape_hi)
-    if cfg.final_arap or cfg.iterations == 0:
+    if placed and (cfg.final_arap or cfg.iterations == 0):
         t0 = time.perf_counter()
         pb.update_scene(var)
         t_arap += time.perf_counter() - t0
