@@ -19,6 +19,7 @@ from mcd.body import BodyModel, BodyParams, load_body_model
 from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
 from mcd.config import config_to_dict
 from mcd.io import BodyParamsNP, MethodResult, SceneMesh, Sequence, package_versions
+from mcd.io.results import FLAG_FALLBACK_STAGE1
 from mcd.contacts import (
     ESTIMATORS,
     GeometricContactConfig,
@@ -171,6 +172,8 @@ def _stage2_output(s1: Stage1Result, s2: Stage2Result, probs: np.ndarray) -> Met
     for t in range(len(out.flags)):
         if s2.fallback[t]:
             out.flags[t].append(f"stage2_fallback:{s2.flags[t]}")
+        if s2.fallback.all():  # no frame was placed: the Stage-1 bodies are reported (Stage 3 keeps them)
+            out.flags[t].append(FLAG_FALLBACK_STAGE1)
         out.losses[t].update({f"stage2_{k}": float(v[t]) for k, v in s2.losses.items()})
     out.stage_seconds["stage2"] = float(s2.timings.total)
     out.body_contacts = contact_labels(probs)

@@ -16,7 +16,9 @@ import torch
 from mcd.body import BodyModel, BodyParams, load_body_model
 from mcd.camera import intrinsics_from_fov, pixels_to_rays, project_points
 from mcd.geometry import MeshRaycaster, SurfaceIndex, subdivide
+from mcd.io.results import FLAG_FALLBACK_STAGE1
 from mcd.io.structures import SceneMesh
+from mcd.pipeline import _stage2_output
 from mcd.stages.raycast_contacts import (
     FRAME_STATUSES,
     FrameHits,
@@ -27,6 +29,7 @@ from mcd.stages.raycast_contacts import (
     _select_clusters,
     world_to_camera_scene,
 )
+from mcd.stages.stage1 import Stage1Result
 from mcd.stages.stage2 import (
     Stage2Config,
     _rescaled_start,
@@ -417,6 +420,12 @@ def test_all_frames_falling_back_keeps_stage1(seated: SeatedScene):
         assert torch.equal(getattr(res.params, name), getattr(s.stage1, name).to(getattr(res.params, name).dtype))
     assert all(np.isfinite(v).all() for v in res.losses.values())
     assert len(res.history["translation"]) == len(res.history["full"]) == 0
+    # The results say so with the format's flag; a sequence with a placed frame does not carry it.
+    T = s.stage1.batch_size
+    s1 = Stage1Result(params=s.stage1, loss=np.zeros(T), reprojection_px=np.zeros(T), flags=[()] * T)
+    assert all(FLAG_FALLBACK_STAGE1 in f for f in _stage2_output(s1, res, s.probs).flags)
+    placed = run_stage2(s.stage1, s.keypoints, s.masks, s.probs, s.scene_cam, s.K, None, s.model, cfg)
+    assert not any(FLAG_FALLBACK_STAGE1 in f for f in _stage2_output(s1, placed, s.probs).flags)
 
 
 def test_run_stage2_input_errors(seated: SeatedScene):
