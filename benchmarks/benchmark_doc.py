@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from validation.report import display_name, ordered_methods  # noqa: E402
+from validation.report import FIGURES, display_name, ordered_methods  # noqa: E402
 from validation.stress import AXES  # noqa: E402
 
 
@@ -40,12 +40,11 @@ def stress_section(path: Path, img: str) -> list[str]:
             cells.append("–" if pje is None or nc is None else f"{pje:.1f} / {nc:.1f}")
         lines.append(f"| {display_name(m)} | " + " | ".join(cells) + " |")
     missed = [t for t in d["targets"] if not t["holds"]]
-    n_fail = len(d["failures"]) if isinstance(d["failures"], list) else int(d["failures"])
     if missed:
         held = "Targets missed: " + "; ".join(f"{t['target']} at {_level(t['level'])}" for t in missed)
     else:
         held = "All targets hold at every level"
-    lines += ["", f"{held}; failures recorded: {n_fail}.", "",
+    lines += ["", f"{held}; failures recorded: {int(d['failures'])}.", "",
               f"![PJE and non-collision against {axis}.]({img})", ""]
     return lines
 
@@ -66,7 +65,7 @@ def build(bench: Path, stress: Path, docs: Path, note: str) -> Path:
     report = (bench / "report.md").read_text().splitlines()
     metrics = json.loads((bench / "metrics.json").read_text())
     run = json.loads((bench / "run.json").read_text())
-    for name in ("overlay", "side_view", "deformation_error", "pje_per_frame"):
+    for name in FIGURES:
         if (bench / f"{name}.png").is_file():
             shutil.copyfile(bench / f"{name}.png", img / f"{name}.png")
     shutil.copyfile(bench / "metrics.json", docs / "benchmark_metrics.json")
@@ -81,7 +80,7 @@ def build(bench: Path, stress: Path, docs: Path, note: str) -> Path:
              "the metrics in [`benchmark_metrics.json`](benchmark_metrics.json). " + note, "",
              headline(metrics), ""]
     for line in report[first_table:]:
-        for name in ("overlay", "side_view", "deformation_error", "pje_per_frame"):
+        for name in FIGURES:
             line = line.replace(f"]({name}.png)", f"](img/benchmark/{name}.png)")
         lines.append(line)
     lines += ["", "## Stress tests", "",

@@ -169,10 +169,11 @@ def _stage2(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result, probs: np.ndarr
 def _stage2_output(s1: Stage1Result, s2: Stage2Result, probs: np.ndarray) -> MethodOutput:
     out = _stage1_output(s1)
     out.params = s2.params
+    unplaced = s2.fallback.all()  # no frame was placed: the Stage-1 bodies are reported (Stage 3 keeps them)
     for t in range(len(out.flags)):
         if s2.fallback[t]:
             out.flags[t].append(f"stage2_fallback:{s2.flags[t]}")
-        if s2.fallback.all():  # no frame was placed: the Stage-1 bodies are reported (Stage 3 keeps them)
+        if unplaced:
             out.flags[t].append(FLAG_FALLBACK_STAGE1)
         out.losses[t].update({f"stage2_{k}": float(v[t]) for k, v in s2.losses.items()})
     out.stage_seconds["stage2"] = float(s2.timings.total)
