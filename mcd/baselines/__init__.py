@@ -14,16 +14,13 @@ from mcd.baselines.prox import (
     ScenePoints,
     contact_term,
     fit_baseline,
-    penetration_term,
     prox_contact_sets,
     run_prox,
     temporal_terms,
 )
-from mcd.baselines.sdf import SceneSDF, exposed_points, grid_bounds_around, scene_sdf, sdf_from_scene
 
 __all__ = [
     "PROX_CONTACT_PARTS", "BaselineConfig", "BaselineProblem", "BaselineResult", "BaselineScene", "BaselineTimings",
-    "ContactTerm", "PosaConfig", "ProxConfig", "SceneSDF", "ScenePoints", "contact_term", "exposed_points",
-    "fit_baseline", "grid_bounds_around", "penetration_term", "posa_contact_sets", "prox_contact_sets", "run_posa",
-    "run_prox", "scene_sdf", "sdf_from_scene", "temporal_terms",
+    "ContactTerm", "PosaConfig", "ProxConfig", "ScenePoints", "contact_term", "fit_baseline", "posa_contact_sets",
+    "prox_contact_sets", "run_posa", "run_prox", "temporal_terms",
 ]

@@ -8,7 +8,7 @@ Starting from the Stage-1 bodies, PROX minimises, jointly over the T frames of a
   keypoints with confidence <= ``keypoint_min_confidence`` ignored;
 * priors: the Stage-1 joint-limit box, neutral-pose pull and elbow/knee hyper-bending penalty;
 * E_pen: mean over the V body vertices of relu(-d(v))^2, d the scene's signed distance read by
-  trilinear interpolation from a grid sampled once per scene (:mod:`mcd.baselines.sdf`), m^2;
+  trilinear interpolation from a grid sampled once per scene (:mod:`mcd.geometry.sdf`), m^2;
 * E_contact: mean over a frame's active contact vertices of the unscaled Geman-McClure
   GM(|v - s|^2; rho = 0.05 m), s the nearest scene point of v. The candidates are a FIXED set of
   body parts (PROX's: gluteus, back, thighs, lower legs, hands); a candidate is active when s is
@@ -34,7 +34,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
-from mcd.baselines.sdf import SceneSDF, exposed_points, grid_bounds_around, sdf_from_scene
+from mcd.geometry.sdf import SceneSDF, exposed_points, grid_bounds_around, penetration_term, sdf_from_scene
 from mcd.body import BodyModel, BodyParams, load_body_model
 from mcd.config import DictConfig
 from mcd.geometry import PointIndex, SurfaceIndex, check_mesh, face_normals, vertex_normals
@@ -53,7 +53,6 @@ __all__ = [
     "BaselineTimings",
     "BaselineResult",
     "BaselineProblem",
-    "penetration_term",
     "contact_term",
     "ContactTerm",
     "temporal_terms",
@@ -114,7 +113,7 @@ class BaselineConfig(DictConfig):
         normal, PROX's Chamfer). nearest_every: re-query every this many iterations.
     sdf_voxel_m, sdf_truncation_m, sdf_margin_m, sdf_max_points: the SDF grid spacing, the cap on
         positive distances, the margin around the Stage-1 bodies the grid covers, and the grid size
-        cap (:func:`mcd.baselines.sdf.sdf_from_scene`).
+        cap (:func:`mcd.geometry.sdf.sdf_from_scene`).
     fit_resolution: Anny topology evaluated inside the optimisation ("low", as Stage 1; the
         parameters are the same at every resolution); ignored for other body models.
     chunk_frames: the body model runs on at most this many frames at a time (bounds memory).
@@ -209,7 +208,7 @@ class BaselineScene:
     "surface" (closest point on the triangles, the face's normal) or "vertices" (nearest vertex,
     its area-weighted vertex normal). Only the scene's outside counts: faces (vertices) buried in
     another closed part, such as a cushion's underside on its frame, are left out of the index
-    (:func:`mcd.baselines.sdf.exposed_points`), else contacts would be pulled into the furniture.
+    (:func:`mcd.geometry.sdf.exposed_points`), else contacts would be pulled into the furniture.
     part_ids: (N,) or None, one closed surface per id. build_seconds: SDF sampling plus indexing.
     """
 
@@ -264,13 +263,6 @@ class BaselineScene:
 
 
 # ----------------------------------------------------------------------------- terms
-def penetration_term(vertices: torch.Tensor, sdf: SceneSDF) -> torch.Tensor:
-    """(B,) mean over the V vertices of relu(-d)^2 (m^2), d the SDF at (B, V, 3) vertices."""
-    if vertices.ndim != 3 or vertices.shape[-1] != 3:
-        raise ValueError(f"vertices: expected shape (B, V, 3), got {tuple(vertices.shape)}")
-    return torch.relu(-sdf.query(vertices)).square().mean(-1)
-
-
 @dataclass
 class ContactTerm:
     """energy: (B,) mean unscaled GM over each frame's active rows (0 without any);

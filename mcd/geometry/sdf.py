@@ -21,10 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mcd.geometry import InsideIndex, SurfaceIndex, check_mesh, is_closed
-from mcd.io.structures import SceneMesh
+from mcd.geometry.inside import InsideIndex
+from mcd.geometry.mesh import check_mesh, is_closed
+from mcd.geometry.nearest import SurfaceIndex
 
-__all__ = ["SceneSDF", "sdf_from_scene", "scene_sdf", "grid_bounds_around", "exposed_points"]
+__all__ = ["SceneSDF", "sdf_from_scene", "grid_bounds_around", "exposed_points", "penetration_term"]
 
 
 @dataclass
@@ -219,9 +220,8 @@ def sdf_from_scene(
                     build_seconds=time.perf_counter() - start)
 
 
-def scene_sdf(scene: SceneMesh, bounds=None, voxel_size: float = 0.02, truncation: float = 0.2,
-              max_points: int = 4_000_000) -> SceneSDF:
-    """:func:`sdf_from_scene` of a :class:`mcd.io.SceneMesh` (its frame; parts from ``part_ids``)."""
-    if not isinstance(scene, SceneMesh):
-        raise TypeError(f"scene: expected a SceneMesh, got {type(scene).__name__}")
-    return sdf_from_scene(scene.vertices, scene.faces, scene.part_ids, bounds, voxel_size, truncation, max_points)
+def penetration_term(vertices: torch.Tensor, sdf: SceneSDF) -> torch.Tensor:
+    """(B,) mean over the V vertices of relu(-d)^2 (m^2), d the SDF at (B, V, 3) vertices."""
+    if vertices.ndim != 3 or vertices.shape[-1] != 3:
+        raise ValueError(f"vertices: expected shape (B, V, 3), got {tuple(vertices.shape)}")
+    return torch.relu(-sdf.query(vertices)).square().mean(-1)
