@@ -265,7 +265,8 @@ def test_posa_contacts_follow_the_estimator_and_differ_from_prox(model):
     soles = model.part_mask("sole_left", "sole_right")
     hands = model.part_mask("hand_left", "hand_right")
     assert sets[0, model.part_mask("gluteus")].any()  # seated: the estimator marks the buttocks
-    assert sets[0, soles].any() and not prox_set[0, soles].any()  # feet on the floor: POSA only
+    # Seated feet: probable for the estimator (seated_feet < 0.5), never in PROX's fixed set.
+    assert 0.0 < probs[0, soles].max() < 0.5 and not prox_set[0, soles].any()
     assert prox_set[0, hands].all() and not sets[0, hands].any()  # hands: PROX only
     res = run_posa(pc, kp, probs, scene_cam, K, None, model, PosaConfig(iterations=2))
     np.testing.assert_array_equal(res.contact_sets, sets)

@@ -23,7 +23,9 @@ from mcd.contacts import (
     grow_contacts,
     make_contact_estimator,
     shrink_contacts,
+    temporal_mean,
 )
+from mcd.pipeline import ContactsConfig
 from synth.motion import BodyConfig, config_to_pose
 from validation.metrics import contact_precision_recall
 
@@ -86,6 +88,9 @@ def test_default_estimator_marks_the_supporting_regions(body, posed):
     for side in ("left", "right"):
         assert seated[body.part_mask(f"thigh_{side}")].sum() > 5
     assert _parts_share(body, seated, "gluteus", "thigh_left", "thigh_right", *feet) == 1.0
+    # Seated feet may or may not reach the floor: probable, not labelled (seated_feet 0.45 < 0.5).
+    soles = body.part_mask("sole_left", "sole_right")
+    assert 0.1 < float(probs[1, soles].max()) <= est.config.seated_feet
     # Lying on the back: back and gluteus, nothing on the front.
     assert lying[body.part_mask("back")].sum() > 20 and lying[body.part_mask("gluteus")].sum() > 20
     assert not lying[body.part_mask("torso_front", "head", "hand_left", "hand_right")].any()
@@ -185,3 +190,17 @@ def test_noisy_oracle_dilation_and_erosion_follow_mesh_rings(body, posed):
         NoisyOracleConfig(flip_rate=1.5)
     with pytest.raises(ValueError, match="faces"):
         NoisyOracleContactEstimator(gt, faces[:, :2])
+
+
+def test_temporal_mean_is_the_windowed_average():
+    rng = np.random.default_rng(0)
+    p = rng.random((7, 5))
+    for w in (0, 1, 2, 10):
+        want = np.stack([p[max(0, t - w):t + w + 1].mean(0) for t in range(len(p))])
+        np.testing.assert_allclose(temporal_mean(p, w), want, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="window"):
+        temporal_mean(p, -1)
+    with pytest.raises(ValueError, match=r"\(T, V\)"):
+        temporal_mean(p[0], 1)
+    with pytest.raises(ValueError, match="temporal_window"):
+        ContactsConfig(temporal_window=1.5)

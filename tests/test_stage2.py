@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import open3d as o3d
 import pytest
 import roma
 import torch
@@ -61,10 +62,11 @@ def merge_meshes(parts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.concatenate(vs), np.concatenate(fs), np.concatenate(ids)
 
 
-def scene_mesh(vertices, faces, part_ids) -> SceneMesh:
+def scene_mesh(vertices, faces, part_ids, deformable=None) -> SceneMesh:
     n = len(vertices)
     return SceneMesh(vertices=vertices, faces=faces, labels=np.zeros(n, np.int32), label_names=["rigid"],
-                     deformable=np.zeros(n, bool), part_ids=part_ids.astype(np.int32))
+                     deformable=np.zeros(n, bool) if deformable is None else deformable,
+                     part_ids=part_ids.astype(np.int32))
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -123,23 +125,27 @@ def seated_pose(model: BodyModel, batch: int, height: float) -> BodyParams:
 
 
 def seated_scene(model: BodyModel, frames: int = 1, height: float = 0.32, width: int = 320,
-                 image_height: int = 240, subdivisions: int = 0) -> SeatedScene:
+                 image_height: int = 240, subdivisions: int = 0, floor_raise: float = 0.0,
+                 deformable_floor: bool = False) -> SeatedScene:
+    """floor_raise: the floor's top lies this far (m) above the soles (the true feet then sink into it);
+    deformable_floor: the floor is marked deformable."""
     p = seated_pose(model, frames, height)
     with torch.no_grad():
         v_world = model(p.index(slice(0, 1))).vertices[0].double().numpy()
     seat = v_world[model.part_mask("gluteus"), 2].min()
     floor = v_world[model.part_mask("sole_left", "sole_right"), 2].min()
     back = v_world[model.part_mask("back"), 1].max()
-    parts = [box_mesh([-0.3, -0.45, floor], [0.3, back, seat]),
+    front = v_world[model.part_mask("lower_leg_left", "lower_leg_right"), 1].max() + 0.01  # behind the calves
+    parts = [box_mesh([-0.3, front, floor], [0.3, back, seat]),
              box_mesh([-0.3, back, seat], [0.3, back + 0.1, 0.3]),
-             box_mesh([-1.0, -1.0, floor - 0.05], [1.0, 1.0, floor])]
+             box_mesh([-1.0, -1.0, floor - 0.05], [1.0, 1.0, floor + floor_raise])]
     v, f, ids = merge_meshes(parts)
     if subdivisions:
         sub = subdivide(v, f, subdivisions)
         ids = np.concatenate([ids, np.zeros(len(sub.vertices) - len(v), int)])
         v, f = sub.vertices, sub.faces
     world_to_camera = look_at([0.4, -2.4, 1.0], [0.0, 0.0, 0.05])
-    scene_cam = world_to_camera_scene(scene_mesh(v, f, ids), world_to_camera)
+    scene_cam = world_to_camera_scene(scene_mesh(v, f, ids, (ids == 2) & deformable_floor), world_to_camera)
     K = intrinsics_from_fov(width, image_height, 50.0)
     R = torch.as_tensor(world_to_camera[:3, :3])
     t = torch.as_tensor(world_to_camera[:3, 3])
@@ -378,6 +384,29 @@ def test_stage2_recovers_the_true_depth_of_a_seated_body(seated: SeatedScene):
     # The shared shape moved toward the shorter true body.
     assert float(res.params.shape[0, 4]) < 0.5
     assert res.history["translation"][-1] < res.history["translation"][0]
+
+
+@pytest.mark.slow
+def test_rigid_penetration_term_lifts_the_feet_out_of_a_rigid_floor_only(low_body):
+    def deepest(s: SeatedScene, **overrides) -> float:
+        res = run_stage2(s.stage1, s.keypoints, s.masks, s.probs, s.scene_cam, s.K, None, s.model,
+                         Stage2Config(**overrides))
+        assert res.flags == ["ok"]
+        floor = s.scene_cam.faces[(s.scene_cam.part_ids == 2)[s.scene_cam.faces].all(1)]
+        oracle = o3d.t.geometry.RaycastingScene()
+        oracle.add_triangles(o3d.core.Tensor(s.scene_cam.vertices.astype(np.float32)),
+                             o3d.core.Tensor(floor.astype(np.uint32)))
+        with torch.no_grad():
+            v = s.model(res.params).vertices[0].numpy()
+        return float(max(0.0, -oracle.compute_signed_distance(o3d.core.Tensor(v)).numpy().min()))
+
+    # The true soles lie 3 cm inside the floor; Stage 1's body is the depth-ambiguous one above.
+    s = seated_scene(low_body, floor_raise=0.03)
+    assert deepest(s, rigid_pen_weight=0.0) > 0.02
+    assert deepest(s) < 0.01
+    # A deformable floor may be sunk into: E_rigid leaves it out.
+    s = seated_scene(low_body, floor_raise=0.03, deformable_floor=True)
+    assert deepest(s) > 0.02
 
 
 @pytest.mark.slow

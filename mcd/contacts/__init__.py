@@ -5,11 +5,12 @@
 * ``noisy_oracle`` (:class:`NoisyOracleContactEstimator`): the ground truth dilated, eroded, flipped.
 
 Vertices with probability >= ``CONTACT_THRESHOLD`` (0.5) are contacts (:func:`contact_labels`).
+:func:`temporal_mean` averages a sequence's per-frame probabilities over neighbouring frames.
 """
 from __future__ import annotations
 
 from mcd.body import BodyModel
-from mcd.contacts.base import CONTACT_THRESHOLD, ContactEstimator, contact_labels
+from mcd.contacts.base import CONTACT_THRESHOLD, ContactEstimator, contact_labels, temporal_mean
 from mcd.contacts.geometric import GeometricContactConfig, GeometricContactEstimator
 from mcd.contacts.oracle import (
     NoisyOracleConfig,
@@ -44,5 +45,5 @@ def make_contact_estimator(kind: str, body_model: BodyModel, gt_contacts=None, c
 __all__ = [
     "CONTACT_THRESHOLD", "ESTIMATORS", "ContactEstimator", "GeometricContactConfig", "GeometricContactEstimator",
     "NoisyOracleConfig", "NoisyOracleContactEstimator", "OracleContactEstimator", "contact_labels",
-    "grow_contacts", "make_contact_estimator", "shrink_contacts",
+    "grow_contacts", "make_contact_estimator", "shrink_contacts", "temporal_mean",
 ]

@@ -38,6 +38,21 @@ def contact_labels(probs, threshold: float = CONTACT_THRESHOLD) -> np.ndarray:
     return p >= threshold
 
 
+def temporal_mean(probs, window: int) -> np.ndarray:
+    """(T, V) float64: each frame's probabilities (T, V) averaged with the ``window`` frames on either side
+    (fewer at the ends of the sequence); window 0 returns them unchanged."""
+    p = np.asarray(probs.detach().cpu() if isinstance(probs, torch.Tensor) else probs, dtype=np.float64)
+    if p.ndim != 2:
+        raise ValueError(f"probs: expected a (T, V) array, got shape {p.shape}")
+    if int(window) != window or window < 0:
+        raise ValueError(f"window: expected an integer >= 0, got {window}")
+    T = len(p)
+    csum = np.concatenate([np.zeros((1, p.shape[1])), np.cumsum(p, axis=0)])
+    lo = np.clip(np.arange(T) - window, 0, T)
+    hi = np.clip(np.arange(T) + window + 1, 0, T)
+    return (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+
+
 def body_vertices(body, num_vertices: int) -> torch.Tensor:
     """(B, V, 3) float vertices of a BodyOutput or an array, checked against the model's V."""
     if isinstance(body, BodyOutput):

@@ -5,7 +5,7 @@ no weights. A body rests on the regions that are lowest along gravity and face a
 and which regions those are depends on the posture. Four rules, each a posture weight
 times a template times a test on the posed body:
 
-* feet on the floor (standing, and sitting unless ``seated_feet`` = 0): the soles;
+* feet on the floor (standing; sitting at weight ``seated_feet``): the soles;
 * sitting (thighs nearer horizontal than vertical, torso not lying): gluteus and back of
   the thighs on the seat;
 * leaning back (sitting with the back tilted toward gravity by more than asin(lean_sin)):
@@ -22,12 +22,22 @@ errors of a Stage-1 body; the test on the posed body (the same facing test, with
 Posture weights and tests are logistic, so probabilities are graded near the decision
 boundaries: probability = max over the rules.
 
-The defaults were chosen on six generated sequences (sofa, beanbag, bed; sit down, seated
-shift, lie down) against their ground truth (vertices within 1 cm of the deformed scene) on
-the frames where the furniture supports the body: precision 0.49 / recall 0.57 on Stage-1
-bodies, 0.44 / 0.64 on the ground-truth bodies (the target is 0.6 / 0.6). The ground-truth
-sets are small (30-200 of 13,718 vertices), and whether seated feet reach the floor is not
-visible in the body alone; ``seated_feet`` = 0 trades recall for precision.
+The defaults were chosen on two generated `standard` sets (seeds 0 and 1: 24 sequences on sofa,
+beanbag, bed and stool; sit down, seated shift, get up, lie down) against their ground truth
+(vertices within 1 cm of the deformed scene) on the frames where the furniture carries at least
+half of the body's weight, for the best worse-of-both-sets precision / recall on Stage-1 bodies:
+0.592 / 0.604 (seed 0) and 0.607 / 0.595 (seed 1) per frame; averaged over +-2 frames, as the
+pipeline does (``mcd.pipeline.ContactsConfig.temporal_window``), 0.626 / 0.620 and 0.641 / 0.612.
+A body-only estimator meets an ambiguity there: whether seated feet reach the floor, whether the
+thighs rest on the seat (a sofa) or not (a stool), and how far a light or a heavy body sinks in
+are not visible in the body alone. Even a template of each vertex's contact frequency per posture,
+measured on the scored frames themselves, reaches only 0.58 / 0.64 or 0.65 / 0.57. Seated feet
+touch the floor in 17% and 39% of the seated frames of the two sets, so their rule weighs 0.45
+(``seated_feet``): under the 0.5 of a contact label. Unlabelled, they are no longer pulled onto the
+floor by Stage 2, which keeps them out of it with its rigid-scene penetration term instead
+(``mcd.stages.stage2.Stage2Config.rigid_pen_weight``; without it `mcd_full`'s non-collision on
+`standard` fell from 98.2% to 97.5%, with it 98.6%). Registering them in Stage 2 all the same, with
+its raycast threshold lowered to 0.4, made its PJE on the seed-1 set 145.4 mm instead of 141.4.
 
 Shapes: B batch (frames), V body vertices.
 """
@@ -57,22 +67,22 @@ class GeometricContactConfig:
     gate_band: a template vertex counts only where the posed body has it this close to the level of
         its rule's support (m), so that a raised limb drops out.
     seated_feet: weight of the feet rule while sitting (1: a seated body's lowest feet touch the
-        floor; 0: only a standing body's do).
+        floor; 0: only a standing body's do; 0.45: they may, see above).
     """
 
     floor_band: float = 0.003
-    seat_band: float = 0.03
-    back_band: float = 0.02
-    lying_band: float = 0.05
+    seat_band: float = 0.035
+    back_band: float = 0.01
+    lying_band: float = 0.08
     band_softness: float = 0.008
-    facing_cos: float = 0.3
+    facing_cos: float = 0.4
     facing_softness: float = 0.08
     seated_thigh_cos: float = 0.6
-    lying_torso_cos: float = 0.5
+    lying_torso_cos: float = 0.6
     lean_sin: float = 0.4
     posture_softness: float = 0.05
-    seated_feet: float = 1.0
-    gate_band: float = 0.05
+    seated_feet: float = 0.45
+    gate_band: float = 0.065
 
     def __post_init__(self) -> None:
         for name in ("floor_band", "seat_band", "back_band", "lying_band", "gate_band", "band_softness", "facing_softness",

@@ -1,6 +1,6 @@
 """Stage 2: raycast scene contacts and global pose optimisation (paper section 3.3, DESIGN.md section 5).
 
-E2 = lJ E_J + lobs E_obs + lun E_un + temporal terms + priors, summed over the T frames
+E2 = lJ E_J + lobs E_obs + lun E_un + lrigid E_rigid + temporal terms + priors, summed over the T frames
 of a sequence and minimised jointly (the temporal terms couple consecutive frames):
 
 * E_J: the Stage-1 reprojection term (``mcd.stages.losses.reprojection_term``, px^2), keypoints with
@@ -11,6 +11,10 @@ of a sequence and minimised jointly (the temporal terms couple consecutive frame
   0.05 m), the one-sided Chamfer, nearest points from an index built once per scene and re-queried
   during the optimisation (point-to-plane on the nearest face, or point-to-point to the nearest
   vertex with ``nearest="vertices"``);
+* E_rigid (not in the paper): mean over the body's vertices of relu(-d)^2, d their signed distance
+  to the scene's rigid parts (a grid sampled once, :mod:`mcd.geometry.sdf`); the deformable parts,
+  which a body sinks into, are left to Stage 3. Full pass only: in the translation pass the body is
+  rigid, and lifting it out of the floor by its feet would lift its contacts off the seat;
 * E_t (translation, orientation, pose): squared L2 of the change of translation, global
   orientation and body pose between consecutive frames (the paper's E_tgamma and E_ttheta, plus the
   reference code's orientation term);
@@ -43,6 +47,7 @@ from mcd.body.base import BodyModel, BodyParams
 from mcd.config import DictConfig
 from mcd.geometry.mesh import face_normals
 from mcd.geometry.raycast import build_o3d_scene
+from mcd.geometry.sdf import SceneSDF, grid_bounds_around, sdf_from_scene
 from mcd.io.structures import SceneMesh
 from mcd.stages.inputs import as_tensor, check_sequence_inputs
 from mcd.stages.losses import geman_mcclure_unscaled, reprojection_term
@@ -53,7 +58,7 @@ from mcd.tolerances import EPS_LENGTH
 
 __all__ = ["Stage2Config", "Stage2Timings", "Stage2Result", "run_stage2", "sequence_depth_ratio", "temporal_outliers"]
 
-_TERMS = ("reprojection", "obs", "un", "temporal_transl", "temporal_orient", "temporal_pose", "prior", "total")
+_TERMS = ("reprojection", "obs", "un", "rigid_pen", "temporal_transl", "temporal_orient", "temporal_pose", "prior", "total")
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,19 @@ class Stage2Config(DictConfig):
         25.7 mm and 100 gave 34 / 23.6 mm, the depth within 2-4 cm either way.
     temporal_transl_weight, temporal_orient_weight, temporal_pose_weight: 10, 100, 10 (reference), on
         squared differences (m^2, rad^2) summed over the T - 1 pairs.
+    rigid_pen_weight: weight of E_rigid, the mean over the body's vertices of relu(-d)^2 (m^2), d the
+        signed distance to the scene's rigid parts (PROX's penetration term, without the deformable
+        parts, which the body may sink into: Stage 3 deforms them). Not in the paper. The contacts
+        place the body where it touches the furniture, but nothing kept the other parts out of the
+        floor and the furniture's frame: on `standard` the feet of a seated body ended below the
+        floor in most frames (by a median 1 cm, up to 15). 1e6 (1% of the vertices 1 cm deep cost
+        as much as a 3 cm mean contact error); on the seed-1 `standard` set Stage 1+2 reached
+        non-collision 97.6 / 98.3 / 98.4 / 98.8% at 0 / 3e5 / 1e6 / 3e7 (PROX's weight), with PJE
+        144.3 / 143.8 / 143.9 / 146.8 mm and PA-PJE 37.0 / 37.4 / 37.9 / 38.7 mm: at 3e7 the shared
+        shape and the poses bend to clear the floor. 0 gives the paper's objective.
+    rigid_sdf_voxel_m, rigid_sdf_margin_m: E_rigid's signed-distance grid
+        (:func:`mcd.geometry.sdf.sdf_from_scene`, built once per call): its spacing, and the margin
+        around the bodies the translation pass starts from that it covers.
     joint_limit_weight, pose_prior_weight, shape_prior_weight: the Stage-1 priors scaled by lJ (Stage 1
         weights its E_J by 1): 1e4 x 0.01 = 100 on the joint-limit excess; 5 x 0.01 = 0.05 on the
         neutral-pose pull and on the shape L2 (Stage 1's last annealing step).
@@ -149,6 +167,9 @@ class Stage2Config(DictConfig):
     temporal_transl_weight: float = 10.0
     temporal_orient_weight: float = 100.0
     temporal_pose_weight: float = 10.0
+    rigid_pen_weight: float = 1.0e6
+    rigid_sdf_voxel_m: float = 0.03
+    rigid_sdf_margin_m: float = 0.1
     joint_limit_weight: float = 100.0
     pose_prior_weight: float = 0.05
     pose_anchor_weight: float = 100.0
@@ -182,12 +203,13 @@ class Stage2Config(DictConfig):
             raise ValueError(
                 f"Stage2Config.keypoint_min_confidence: expected in [0, 1), got {self.keypoint_min_confidence}")
         for name in ("rho_px", "rho_contact_m", "transl_lr", "full_lr", "shape_lr", "lr_gamma", "rescale_lr",
-                     "outlier_distance", "rescale_tolerance"):
+                     "outlier_distance", "rescale_tolerance", "rigid_sdf_voxel_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Stage2Config.{name}: expected > 0, got {getattr(self, name)}")
         for name in ("reprojection_weight", "obs_weight", "un_weight", "temporal_transl_weight",
                      "temporal_orient_weight", "temporal_pose_weight", "joint_limit_weight",
-                     "pose_prior_weight", "pose_anchor_weight", "shape_prior_weight"):
+                     "pose_prior_weight", "pose_anchor_weight", "shape_prior_weight", "rigid_pen_weight",
+                     "rigid_sdf_margin_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"Stage2Config.{name}: expected >= 0, got {getattr(self, name)}")
         for name in ("transl_iterations", "full_iterations"):
@@ -382,7 +404,8 @@ def _per_frame_mean(values: torch.Tensor, frame: torch.Tensor, splits: np.ndarra
 class _Problem:
     """Constant inputs of the energy: keypoints (T, 25, 3) with ignored ones at confidence 0,
     K, dist, the pairs, the input model's vertices on the fit model, the pose prior, the neutral
-    shape and the config."""
+    shape, the rigid scene's signed distance (None: E_rigid off) with the (T, V) fit-model vertices
+    E_rigid queries (:func:`_rigid_term`), and the config."""
 
     keypoints: torch.Tensor
     K: torch.Tensor
@@ -392,6 +415,8 @@ class _Problem:
     surface: _SurfaceMap
     prior: PosePrior
     neutral_shape: torch.Tensor
+    rigid_sdf: SceneSDF | None
+    rigid_near: torch.Tensor | None
     cfg: Stage2Config
 
 
@@ -414,6 +439,25 @@ def _data_terms(pb: _Problem, a: int, b: int, vert_obs: torch.Tensor, vert_un: t
         "obs": cfg.obs_weight * _per_frame_mean(gm_obs, pb.obs.frame[ro], pb.obs.splits, a, b),
         "un": cfg.un_weight * _per_frame_mean(gm_un, pb.un.frame[ru], pb.un.splits, a, b),
     }
+
+
+def _rigid_term(pb: _Problem, vertices: torch.Tensor, a: int, refresh: bool) -> torch.Tensor:
+    """Weighted (B,) E_rigid of the fit-model vertices (B, V, 3) of frames a..a+B-1.
+
+    Only the vertices that lay within a grid cell of the rigid scene, or inside it, at the last
+    refresh are queried (``refresh`` re-selects them): between refreshes a vertex moves by
+    millimetres, and querying all of them made the full pass 50% slower.
+    """
+    out = vertices.new_zeros(len(vertices))
+    if pb.rigid_sdf is None:
+        return out
+    rows = slice(a, a + len(vertices))
+    if refresh:
+        with torch.no_grad():
+            pb.rigid_near[rows] = pb.rigid_sdf.query(vertices) < pb.rigid_sdf.voxel_size
+    frame, vertex = pb.rigid_near[rows].nonzero(as_tuple=True)
+    depth2 = torch.relu(-pb.rigid_sdf.query(vertices[frame, vertex])).square()
+    return pb.cfg.rigid_pen_weight * out.index_add(0, frame, depth2) / vertices.shape[1]
 
 
 def _temporal_terms(pb: _Problem, transl, orient, pose) -> dict[str, torch.Tensor]:
@@ -606,6 +650,7 @@ def _chunk_energy(pb: _Problem, var: _Variables, model: BodyModel, a: int, b: in
     if index is not None:
         _refresh_un_targets(pb, ru, v_un, index)
     terms = _data_terms(pb, a, b, v_obs, v_un, out.keypoints)
+    terms["rigid_pen"] = _rigid_term(pb, out.vertices, a, refresh=index is not None)
     terms["prior"] = _prior_term(pb, var.pose(a, b), var.shape_rows(a, b), var.pose_base[a:b])
     return terms
 
@@ -640,6 +685,18 @@ def _full_pass(pb: _Problem, var: _Variables, model: BodyModel, index: SceneInde
             var.shape.clamp_(shape_min, shape_max)
         history[it] = total
     return history
+
+
+def _rigid_sdf(scene_cam: SceneMesh, vertices: torch.Tensor, cfg: Stage2Config) -> SceneSDF | None:
+    """E_rigid's grid around (T, V, 3) bodies: the signed distance of the scene without its deformable
+    faces; None when E_rigid is off or nothing is rigid."""
+    faces = scene_cam.faces[~scene_cam.deformable[scene_cam.faces].any(1)]
+    if cfg.rigid_pen_weight == 0 or len(faces) == 0:
+        return None
+    # Only negative values are read: a cap of two cells keeps the interpolation exact at the surface.
+    return sdf_from_scene(scene_cam.vertices, faces, scene_cam.part_ids, voxel_size=cfg.rigid_sdf_voxel_m,
+                          truncation=2 * cfg.rigid_sdf_voxel_m,
+                          bounds=grid_bounds_around(vertices, cfg.rigid_sdf_margin_m))
 
 
 def _shape_bounds(model: BodyModel) -> tuple[float, float]:
@@ -706,7 +763,7 @@ def run_stage2(
     def problem(hits):
         obs, un = _contact_pairs(hits, probs, cfg.raycast.contact_threshold, dt)
         return _Problem(keypoints=kp, K=K_t, dist=dist_t, obs=obs, un=un, surface=surface, prior=prior,
-                        neutral_shape=fit_model.default_shape().to(dt), cfg=cfg)
+                        neutral_shape=fit_model.default_shape().to(dt), rigid_sdf=None, rigid_near=None, cfg=cfg)
 
     pb = problem(hits)
     # One shape for the sequence: the translation pass moves rigid bodies of that shape.
@@ -746,6 +803,8 @@ def run_stage2(
         hist_t, hist_f, t_full = np.zeros(0), np.zeros(0), 0.0
         t_transl = time.perf_counter() - t0
     else:
+        pb.rigid_sdf = _rigid_sdf(scene_cam, body_shared.vertices + (init - start_params.transl)[:, None], cfg)
+        pb.rigid_near = torch.ones(body_shared.vertices.shape[:2], dtype=torch.bool)
         transl, hist_t = _translation_pass(pb, start_params, body_shared.vertices, body_shared.keypoints,
                                            scene_index, init)
         t_transl = time.perf_counter() - t0

@@ -21,6 +21,7 @@ Alternation over the T frames of a sequence, all in the camera frame:
      kind: by default the closest surface point and its triangle's normal, with the point-to-plane
      residual as Stage 2's E_un (exact on coarse rigid meshes such as a floor of large triangles);
      "vertices" gives the paper's nearest vertex, its vertex normal and the point-to-point residual.
+     E_pen sees the rigid parts too, so it stands in for Stage 2's E_rigid.
 
    The reference implementation drops its temporal and penetration terms (they sit on a separate
    statement); here every term of the report is summed into the loss that is back-propagated.
