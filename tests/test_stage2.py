@@ -401,12 +401,15 @@ def test_rigid_penetration_term_lifts_the_feet_out_of_a_rigid_floor_only(low_bod
         return float(max(0.0, -oracle.compute_signed_distance(o3d.core.Tensor(v)).numpy().min()))
 
     # The true soles lie 3 cm inside the floor; Stage 1's body is the depth-ambiguous one above.
+    # E_J holds them there (the keypoints are of the sunken pose): the weight sets the balance.
     s = seated_scene(low_body, floor_raise=0.03)
-    assert deepest(s, rigid_pen_weight=0.0) > 0.02
-    assert deepest(s) < 0.01
+    unconstrained = deepest(s, rigid_pen_weight=0.0)
+    assert unconstrained > 0.02
+    assert deepest(s) < 0.7 * unconstrained
+    assert deepest(s, rigid_pen_weight=3e7) < 0.01
     # A deformable floor may be sunk into: E_rigid leaves it out.
     s = seated_scene(low_body, floor_raise=0.03, deformable_floor=True)
-    assert deepest(s) > 0.02
+    assert deepest(s) == pytest.approx(unconstrained, abs=1e-3)
 
 
 @pytest.mark.slow
