@@ -26,7 +26,7 @@ is mostly this one scale (its body size is a guess near the neutral shape, and t
 size / depth), and the raycast hits measure it. Then two Adam passes: translation only (the body is
 rigid, so vertices move with the translation and no body-model evaluation is needed), then
 translation, orientation, pose and one shape shared by the sequence. A frame whose raycast gives no usable hit (``FrameHits.status`` != "ok") keeps only
-E_J, the temporal terms and the priors — Stage 1 plus temporal coupling — and is flagged (E_un
+E_J, E_rigid, the temporal terms and the priors — Stage 1 plus temporal coupling — and is flagged (E_un
 too is off there: without hits the Stage-1 depth may be far off, and nearest points from there
 are not contacts). A sequence without a single usable frame keeps its Stage-1 bodies unchanged.
 
@@ -233,7 +233,8 @@ class Stage2Config(DictConfig):
 @dataclass
 class Stage2Timings:
     """Wall-clock seconds: index_build (the one-off scene index, 0 when one was passed in), raycast,
-    translation_pass, full_pass, total (everything, index build included); n_frames: T."""
+    translation_pass (with the sampling of E_rigid's grid, which depends on the bodies), full_pass,
+    total (everything, index build included); n_frames: T."""
 
     index_build: float
     raycast: float
