@@ -19,6 +19,7 @@ from mcd.baselines import (
     ScenePoints,
     contact_term,
     fit_baseline,
+    penetration_term,
     posa_contact_sets,
     prox_contact_sets,
     run_posa,
@@ -29,7 +30,7 @@ from mcd.body import load_body_model, transform_params
 from mcd.camera import project_points
 from mcd.contacts import make_contact_estimator
 from mcd.geometry import InsideIndex, signed_distance
-from mcd.geometry.sdf import exposed_points, grid_bounds_around, penetration_term, sdf_from_scene
+from mcd.geometry.sdf import exposed_points, grid_bounds_around, sdf_from_scene
 from mcd.io import SceneMesh
 from mcd.stages.raycast_contacts import world_to_camera_scene
 

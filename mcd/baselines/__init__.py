@@ -14,6 +14,7 @@ from mcd.baselines.prox import (
     ScenePoints,
     contact_term,
     fit_baseline,
+    penetration_term,
     prox_contact_sets,
     run_prox,
     temporal_terms,
@@ -21,6 +22,6 @@ from mcd.baselines.prox import (
 
 __all__ = [
     "PROX_CONTACT_PARTS", "BaselineConfig", "BaselineProblem", "BaselineResult", "BaselineScene", "BaselineTimings",
-    "ContactTerm", "PosaConfig", "ProxConfig", "ScenePoints", "contact_term", "fit_baseline", "posa_contact_sets",
-    "prox_contact_sets", "run_posa", "run_prox", "temporal_terms",
+    "ContactTerm", "PosaConfig", "ProxConfig", "ScenePoints", "contact_term", "fit_baseline", "penetration_term",
+    "posa_contact_sets", "prox_contact_sets", "run_posa", "run_prox", "temporal_terms",
 ]

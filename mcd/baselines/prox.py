@@ -34,7 +34,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
-from mcd.geometry.sdf import SceneSDF, exposed_points, grid_bounds_around, penetration_term, sdf_from_scene
+from mcd.geometry.sdf import SceneSDF, exposed_points, grid_bounds_around, sdf_from_scene
 from mcd.body import BodyModel, BodyParams, load_body_model
 from mcd.config import DictConfig
 from mcd.geometry import PointIndex, SurfaceIndex, check_mesh, face_normals, vertex_normals
@@ -53,6 +53,7 @@ __all__ = [
     "BaselineTimings",
     "BaselineResult",
     "BaselineProblem",
+    "penetration_term",
     "contact_term",
     "ContactTerm",
     "temporal_terms",
@@ -263,6 +264,13 @@ class BaselineScene:
 
 
 # ----------------------------------------------------------------------------- terms
+def penetration_term(vertices: torch.Tensor, sdf: SceneSDF) -> torch.Tensor:
+    """(B,) mean over the V vertices of relu(-d)^2 (m^2), d the SDF at (B, V, 3) vertices."""
+    if vertices.ndim != 3 or vertices.shape[-1] != 3:
+        raise ValueError(f"vertices: expected shape (B, V, 3), got {tuple(vertices.shape)}")
+    return torch.relu(-sdf.query(vertices)).square().mean(-1)
+
+
 @dataclass
 class ContactTerm:
     """energy: (B,) mean unscaled GM over each frame's active rows (0 without any);

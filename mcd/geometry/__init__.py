@@ -1,6 +1,6 @@
 """Geometry: mesh cleaning and connectivity, ray casting, nearest neighbours, inside tests,
-signed-distance grids, clustering, Procrustes alignment and ARAP deformation. NumPy in, NumPy out, except where a
-docstring says torch."""
+signed-distance grids, clustering, Procrustes alignment and ARAP deformation. NumPy in, NumPy
+out, except where a docstring says torch."""
 from mcd.geometry.arap import ArapDiagnostics, ArapResult, ArapSolver, arap_deform, cotangent_weights
 from mcd.geometry.cluster import ClusterSelection, dbscan, select_front_cluster
 from mcd.geometry.inside import InsideIndex, inside_mask, signed_distance
@@ -24,7 +24,7 @@ from mcd.geometry.mesh import (
 from mcd.geometry.nearest import NearestResult, PointIndex, SurfaceIndex, SurfacePoints
 from mcd.geometry.procrustes import ProcrustesResult, similarity_procrustes
 from mcd.geometry.raycast import FirstHits, MeshRaycaster, RayHits, build_o3d_scene, first_hit
-from mcd.geometry.sdf import SceneSDF, exposed_points, grid_bounds_around, penetration_term, sdf_from_scene
+from mcd.geometry.sdf import SceneSDF, exposed_points, grid_bounds_around, sdf_from_scene
 
 __all__ = [
     "ArapDiagnostics", "ArapResult", "ArapSolver", "arap_deform", "cotangent_weights",
@@ -36,5 +36,5 @@ __all__ = [
     "NearestResult", "PointIndex", "SurfaceIndex", "SurfacePoints",
     "ProcrustesResult", "similarity_procrustes",
     "FirstHits", "MeshRaycaster", "RayHits", "build_o3d_scene", "first_hit",
-    "SceneSDF", "exposed_points", "grid_bounds_around", "penetration_term", "sdf_from_scene",
+    "SceneSDF", "exposed_points", "grid_bounds_around", "sdf_from_scene",
 ]

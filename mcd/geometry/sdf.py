@@ -25,7 +25,7 @@ from mcd.geometry.inside import InsideIndex
 from mcd.geometry.mesh import check_mesh, is_closed
 from mcd.geometry.nearest import SurfaceIndex
 
-__all__ = ["SceneSDF", "sdf_from_scene", "grid_bounds_around", "exposed_points", "penetration_term"]
+__all__ = ["SceneSDF", "sdf_from_scene", "grid_bounds_around", "exposed_points"]
 
 
 @dataclass
@@ -219,9 +219,3 @@ def sdf_from_scene(
                     voxel_size=h, truncation=float(truncation), scene_box=torch.as_tensor(scene_box),
                     build_seconds=time.perf_counter() - start)
 
-
-def penetration_term(vertices: torch.Tensor, sdf: SceneSDF) -> torch.Tensor:
-    """(B,) mean over the V vertices of relu(-d)^2 (m^2), d the SDF at (B, V, 3) vertices."""
-    if vertices.ndim != 3 or vertices.shape[-1] != 3:
-        raise ValueError(f"vertices: expected shape (B, V, 3), got {tuple(vertices.shape)}")
-    return torch.relu(-sdf.query(vertices)).square().mean(-1)
