@@ -13,7 +13,7 @@ from mcd.body import load_body_model
 from mcd.camera import project_points
 from mcd.geometry import InsideIndex, PointIndex, SurfaceIndex, k_ring, subdivide, vertex_normals
 from mcd.io.structures import SceneMesh
-from mcd.stages.controls import movable_area, nearest_vertices, select_controls
+from mcd.stages.controls import movable_area, nearest_vertices, select_controls, supported_vertices
 from mcd.stages.deformable import LabelSegmenter, deformable_mask
 from mcd.stages.raycast_contacts import FrameHits
 from mcd.stages.stage2 import Stage2Config, Stage2Result, Stage2Timings
@@ -126,6 +126,25 @@ def test_movable_area_is_grown_nearest_vertices_on_deformable_parts():
     # A whole closed soft part covered by the area has nothing holding it: it stays fixed.
     cover = movable_area(v, PointIndex(v), f, np.ones(len(v), bool), k=1, radius=0.1)
     assert cover.n_movable == 0 and cover.n_unanchored == len(v)
+
+
+def test_a_soft_slab_on_a_rigid_floor_is_held_by_its_base():
+    slab_v, slab_f = _slab()
+    floor_v, floor_f = _box([-1.0, -1.0, -0.3], [1.0, 1.0, -0.1 - 0.004], 1)  # 4 mm under the slab
+    v = np.concatenate([slab_v, floor_v])
+    f = np.concatenate([slab_f, floor_f + len(slab_v)])
+    soft = np.arange(len(v)) < len(slab_v)
+    base = soft & (v[:, 2] < -0.1 + 1e-9)
+    np.testing.assert_array_equal(supported_vertices(v, f, soft, 0.005), base)
+    assert not supported_vertices(v, f, soft, 0.003).any()
+    # An area over the whole slab is anchored by the base and moves everything else.
+    area = movable_area(slab_v, PointIndex(v), f, soft, k=50, radius=0.1, supported=base)
+    np.testing.assert_array_equal(area.mask, soft & ~base)
+    assert area.n_unanchored == 0
+    free = movable_area(slab_v, PointIndex(v), f, soft, k=50, radius=0.1)
+    assert free.n_movable == 0 and free.n_unanchored == soft.sum()
+    with pytest.raises(ValueError, match="distance: expected >= 0"):
+        supported_vertices(v, f, soft, -1.0)
 
 
 def test_control_selection_on_a_blob_pushed_into_a_slab():

@@ -142,6 +142,9 @@ class AnnyBody(BodyModel):
     def default_shape(self) -> torch.Tensor:
         return torch.full((self.shape_dim,), 0.5, dtype=self.dtype)
 
+    #: Anny phenotypes are normalised to [0, 1].
+    shape_bounds = (0.0, 1.0)
+
     def _forward(self, params: BodyParams) -> BodyOutput:
         B = params.batch_size
         dt = self.dtype

@@ -5,6 +5,8 @@ P articulated pose joints (the root excluded), S shape coefficients.
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -173,6 +175,9 @@ class BodyModel(torch.nn.Module):
     def default_shape(self) -> torch.Tensor:
         """(S,) the neutral shape."""
         raise NotImplementedError
+
+    #: (low, high) box of valid shape values; the optimisers clamp to it (unbounded by default).
+    shape_bounds: tuple[float, float] = (-math.inf, math.inf)
 
     def default_params(self, batch_size: int = 1) -> BodyParams:
         """B bodies at the neutral shape, rest pose, identity root, origin."""

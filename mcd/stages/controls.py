@@ -1,7 +1,8 @@
 """Movable area and ARAP control vertices of Stage 3 (paper section 3.4.1, DESIGN.md section 5).
 
 Movable area: the nearest scene vertex of every body vertex near the scene, grown
-by k rings of mesh neighbours and restricted to the deformable parts.
+by k rings of mesh neighbours and restricted to the deformable parts, less the
+deformable vertices that rest on the rigid scene (a beanbag's base on the floor).
 
 Control vertices: the nearest scene vertex v_c of each body vertex v_c' that
 (1) is in contact, (2) collides — the vector v_c' -> v_c points along v_c's normal,
@@ -19,12 +20,13 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from mcd.geometry.mesh import as_points, k_ring, vertex_adjacency
-from mcd.geometry.nearest import PointIndex
+from mcd.geometry.nearest import PointIndex, SurfaceIndex
 
 __all__ = [
     "MovableArea",
     "movable_area",
     "anchored_movable",
+    "supported_vertices",
     "NearestVertices",
     "nearest_vertices",
     "collides",
@@ -142,17 +144,42 @@ def anchored_movable(mask: np.ndarray, adjacency: sp.csr_matrix) -> np.ndarray:
     return out
 
 
+def supported_vertices(vertices, faces, deformable, distance: float) -> np.ndarray:
+    """(N,) bool: the deformable vertices within ``distance`` (m) of the rigid surface.
+
+    vertices: (N, 3) rest scene; faces: (F, 3); deformable: (N,) bool. A rigid face is one with a
+    non-deformable corner. A soft object rests on the rigid scene at these vertices (a beanbag on the
+    floor, a cushion on its frame), so they hold it when its whole surface is movable; a
+    free-standing soft object has no other fixed vertex.
+    """
+    v = _points(vertices, "vertices")
+    deformable = _mask(deformable, len(v), "deformable")
+    if not distance >= 0:
+        raise ValueError(f"distance: expected >= 0 (m), got {distance}")
+    f = np.asarray(faces, dtype=np.int64)
+    rigid_faces = f[~deformable[f].all(axis=1)]
+    out = np.zeros(len(v), dtype=bool)
+    ids = np.flatnonzero(deformable)
+    if len(ids) and len(rigid_faces):
+        out[ids] = SurfaceIndex(v, rigid_faces).closest(v[ids]).distances <= distance
+    return out
+
+
 def movable_area(body_vertices, index: PointIndex, faces, deformable, k: int = 3, radius: float = 0.1,
-                 adjacency: sp.csr_matrix | None = None) -> MovableArea:
+                 adjacency: sp.csr_matrix | None = None, supported: np.ndarray | None = None) -> MovableArea:
     """Movable area for one body.
 
     body_vertices: (V, 3); index: PointIndex over the (N, 3) rest scene vertices; faces: (F, 3);
     deformable: (N,) bool. k: rings of growth (paper 3, reference code 4); radius: only body
     vertices with a scene vertex within this distance (m) seed the area (a hand in the air
     moves nothing). adjacency: optional precomputed :func:`vertex_adjacency` of the scene.
+    supported: optional (N,) bool vertices that stay fixed although deformable
+    (:func:`supported_vertices`).
     """
     n = index.n_points
     deformable = _mask(deformable, n, "deformable")
+    if supported is not None:
+        deformable = deformable & ~_mask(supported, n, "supported")
     if k < 0:
         raise ValueError(f"k: expected >= 0 rings, got {k}")
     adj = vertex_adjacency(faces, n) if adjacency is None else adjacency

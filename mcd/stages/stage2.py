@@ -34,7 +34,6 @@ Shapes: T frames, V body vertices, P pose joints, S shape size, H x W image, M h
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field, fields
 
@@ -531,7 +530,7 @@ def _rescaled_start(model: BodyModel, params: BodyParams, ratio: float, cfg: Sta
     target = target - target.mean(1, keepdim=True)
     shape = params.shape[0].clone().requires_grad_(True)
     opt = torch.optim.Adam([shape], lr=cfg.rescale_lr)
-    lo, hi = _shape_bounds(model)
+    lo, hi = model.shape_bounds
     for it in range(cfg.rescale_iterations):
         v = model(sub.replace(shape=shape.expand(len(frames), -1))).vertices
         loss = (v - v.mean(1, keepdim=True) - target).square().sum(-1).mean()
@@ -665,7 +664,7 @@ def _full_pass(pb: _Problem, var: _Variables, model: BodyModel, index: SceneInde
     opt = torch.optim.Adam(groups)
     sched = _scheduler(opt, cfg, cfg.full_iterations)
     history = np.zeros(cfg.full_iterations)
-    shape_min, shape_max = _shape_bounds(model)
+    shape_min, shape_max = model.shape_bounds
     for it in range(cfg.full_iterations):
         opt.zero_grad(set_to_none=True)
         refresh = index if it % cfg.nearest_every == 0 else None
@@ -698,11 +697,6 @@ def _rigid_sdf(scene_cam: SceneMesh, vertices: torch.Tensor, cfg: Stage2Config) 
     return sdf_from_scene(scene_cam.vertices, faces, scene_cam.part_ids, voxel_size=cfg.rigid_sdf_voxel_m,
                           truncation=2 * cfg.rigid_sdf_voxel_m,
                           bounds=grid_bounds_around(vertices, cfg.rigid_sdf_margin_m))
-
-
-def _shape_bounds(model: BodyModel) -> tuple[float, float]:
-    """Box of valid shape values: Anny phenotypes lie in [0, 1]; SMPL-X betas are unbounded."""
-    return (0.0, 1.0) if model.name == "anny" else (-math.inf, math.inf)
 
 
 # ----------------------------------------------------------------------------- entry point

@@ -54,6 +54,7 @@ from mcd.stages.controls import (
     movable_area,
     nearest_vertices,
     select_controls,
+    supported_vertices,
 )
 from mcd.stages.deformable import DeformableSegmenter, deformable_mask
 from mcd.stages.inputs import as_tensor
@@ -88,6 +89,9 @@ class Stage3Config(DictConfig):
         small positive floor keeps every mesh edge in the system, so a movable piece tied to the
         fixed scene only through right-angled triangles (zero weight) still gives a regular system.
     k_ring: rings of growth of the movable area (paper 3; the reference code uses 4).
+    support_distance: deformable vertices within this distance (m) of the rigid scene rest on it and
+        stay fixed (:func:`mcd.stages.controls.supported_vertices`); without them a movable area
+        that covers a whole free-standing soft object has no anchor and is left undeformed.
     movable_radius: only body vertices within this distance (m) of a scene vertex seed the movable
         area and can give controls; it bounds a control's displacement, so a body placed deep inside
         furniture cannot drag the scene along.
@@ -135,6 +139,7 @@ class Stage3Config(DictConfig):
     arap_tol: float = 1e-3
     arap_min_weight: float = 1e-4
     k_ring: int = 3
+    support_distance: float = 0.01
     movable_radius: float = 0.1
     normal_dot_max: float = -0.8
     collision_margin: float = 0.0
@@ -164,7 +169,8 @@ class Stage3Config(DictConfig):
         for name in ("lr", "lr_gamma", "movable_radius", "pen_rho", "pen_radius", "shape_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Stage3Config.{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("pen_weight", "near_slack", "collision_margin", "control_offset", "arap_min_weight", "arap_tol"):
+        for name in ("pen_weight", "near_slack", "collision_margin", "control_offset", "arap_min_weight", "arap_tol",
+                     "support_distance"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"Stage3Config.{name}: expected >= 0, got {getattr(self, name)}")
         if not -1.0 <= self.normal_dot_max <= 1.0:
@@ -258,7 +264,7 @@ class _Scene:
     lets a rigid vertex move.
     """
 
-    def __init__(self, scene_cam: SceneMesh, segmenter: DeformableSegmenter | None):
+    def __init__(self, scene_cam: SceneMesh, segmenter: DeformableSegmenter | None, support_distance: float):
         soft_in = deformable_mask(scene_cam, segmenter)
         self.input_vertices = np.asarray(scene_cam.vertices, dtype=np.float64)
         self.input_faces = np.asarray(scene_cam.faces, dtype=np.int64)
@@ -271,6 +277,7 @@ class _Scene:
         soft = np.ones(n, dtype=bool)
         np.logical_and.at(soft, clean.vertex_map[keep], soft_in[keep])
         self.deformable = soft
+        self.supported = supported_vertices(self.vertices, self.faces, soft, support_distance)
         self.adjacency = vertex_adjacency(self.faces, n)
         self.normals = vertex_normals(self.vertices, self.faces)
         self.index = PointIndex(self.vertices)
@@ -593,7 +600,7 @@ class Stage3Problem:
         joints = list(self.prior.joint_names) if cfg2.pose_joints is None else list(cfg2.pose_joints)
         self.pose_index = torch.as_tensor(body_model.pose_index(joints), dtype=torch.long)
 
-        self.scene = _Scene(scene_cam, segmenter)
+        self.scene = _Scene(scene_cam, segmenter, cfg.support_distance)
         self.fallback = np.array([h is not None and not h.usable for h in (hits or [None] * T)])
         self.hits = [None if hits is None or not hits[t].usable else _CarriedHits.build(hits[t], self.scene)
                      for t in range(T)]
@@ -613,7 +620,8 @@ class Stage3Problem:
         self.n_unanchored = np.zeros(T, dtype=np.int64)
         for t in range(T):
             area = movable_area(verts0[t], self.scene.index, self.scene.faces, self.scene.deformable,
-                                k=cfg.k_ring, radius=cfg.movable_radius, adjacency=self.scene.adjacency)
+                                k=cfg.k_ring, radius=cfg.movable_radius, adjacency=self.scene.adjacency,
+                                supported=self.scene.supported)
             self.n_unanchored[t] = area.n_unanchored
             key = np.packbits(area.mask).tobytes()
             if key not in self.regions:
@@ -913,7 +921,7 @@ def run_stage3(
         groups.append({"params": [var.shape], "lr": cfg.shape_lr})
     opt = torch.optim.Adam(groups)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
-    shape_lo, shape_hi = (0.0, 1.0) if body_model.name == "anny" else (-np.inf, np.inf)
+    shape_lo, shape_hi = body_model.shape_bounds
     # A sequence Stage 2 could not place (no usable hit in any frame) has no contact to deform the
     # scene with or to refine the pose against: it is left as it came.
     placed = not pb.fallback.all()
