@@ -3,9 +3,11 @@
 The bench's report.md gives the tables and figures (copied to docs/img/benchmark/); its metrics.json
 and run.json are copied beside the page; each stress_<axis>.json gives a table of PJE / non-collision
 per level, and its PNG is copied too. The headline ratios of the page are computed from metrics.json.
+An optional JSON of ``benchmarks/deformation_ceiling.py`` gives the section on what Stage 3 recovers
+from the true bodies.
 
 Run: .venv/bin/python benchmarks/benchmark_doc.py --bench BENCH_DIR --stress STRESS_DIR [--note TEXT]
-     [--docs docs]
+     [--ceiling CEILING_JSON] [--docs docs]
 """
 from __future__ import annotations
 
@@ -59,7 +61,35 @@ def headline(metrics: dict) -> str:
             f"against the undeformed rest mesh: {region:.3f}.")
 
 
-def build(bench: Path, stress: Path, docs: Path, note: str) -> Path:
+def ceiling_section(path: Path) -> list[str]:
+    """Markdown of one deformation_ceiling.py JSON: region ratio per sequence and variant, pooled."""
+    d = json.loads(path.read_text())
+    names = list(d["variants"])
+    lines = ["## Deformation recovery from the true bodies", "",
+             "[`benchmark_ceiling.json`](benchmark_ceiling.json), written by "
+             f"`benchmarks/deformation_ceiling.py`: Stage 3 run from the ground-truth bodies and body contacts on "
+             f"every {d['every']}th frame; region deformation error over the undeformed rest mesh's (lower is "
+             "better), and in brackets the share of the rest mesh's region error outside the vertices Stage 3 "
+             "moved, which no deformation of the moved area recovers. Variants: "
+             + "; ".join(f"`{n}` {json.dumps(d['variants'][n]) if d['variants'][n] else '(defaults)'}"
+                         for n in names) + ".", "",
+             "| sequence | " + " | ".join(f"`{n}`" for n in names) + " |", "|---|" + "---:|" * len(names)]
+
+    def cell(r):
+        if not r["rest_sum_mm"]:
+            return "–"
+        return f"{r['pred_sum_mm'] / r['rest_sum_mm']:.3f} ({r['rest_sum_outside_moved_mm'] / r['rest_sum_mm']:.2f})"
+
+    for seq, per in d["sequences"].items():
+        lines.append(f"| {seq} | " + " | ".join(cell(per[n]) for n in names) + " |")
+    pooled = d["pooled"]
+    lines.append("| **pooled** | " + " | ".join(
+        f"**{pooled[n]['region_ratio']:.3f}** ({pooled[n]['rest_share_outside_moved']:.2f})" if n in pooled else "–"
+        for n in names) + " |")
+    return lines
+
+
+def build(bench: Path, stress: Path, docs: Path, note: str, ceiling: Path | None = None) -> Path:
     img = docs / "img" / "benchmark"
     img.mkdir(parents=True, exist_ok=True)
     report = (bench / "report.md").read_text().splitlines()
@@ -83,6 +113,9 @@ def build(bench: Path, stress: Path, docs: Path, note: str) -> Path:
         for name in FIGURES:
             line = line.replace(f"]({name}.png)", f"](img/benchmark/{name}.png)")
         lines.append(line)
+    if ceiling is not None:
+        shutil.copyfile(ceiling, docs / "benchmark_ceiling.json")
+        lines += [""] + ceiling_section(ceiling)
     lines += ["", "## Stress tests", "",
               "`mcd stress --axis AXIS --out DIR` on the `quick` preset (2 sequences of 6 frames per level; "
               "`occlusion` regenerates the data per level with occluders hiding the requested fraction of the "
@@ -104,10 +137,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bench", type=Path, required=True, help="folder written by mcd bench")
     ap.add_argument("--stress", type=Path, required=True, help="folder holding stress_<axis>.json / .png")
+    ap.add_argument("--ceiling", type=Path, default=None, help="JSON written by deformation_ceiling.py")
     ap.add_argument("--docs", type=Path, default=Path("docs"))
     ap.add_argument("--note", default="", help="a sentence on the run (machine, load)")
     args = ap.parse_args()
-    print(build(args.bench, args.stress, args.docs, args.note))
+    print(build(args.bench, args.stress, args.docs, args.note, args.ceiling))
     return 0
 
 
