@@ -17,7 +17,6 @@ Writes the JSON atomically and prints one line per sequence and variant.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -39,27 +38,32 @@ from validation.metrics import scene_deformation_error  # noqa: E402
 VARIANTS = {"paper": {}, "whole_part": {"k_ring": 100}}
 
 
-def sequence_ceiling(seq, frames: np.ndarray, stage3: Stage3Config) -> dict:
-    """Region error sums (mm) of the rest mesh and of Stage 3 from the true bodies on ``frames``."""
+def true_bodies(seq, frames: np.ndarray) -> tuple:
+    """(fit inputs, ground-truth bodies of ``frames`` in the camera frame) of one sequence."""
     inputs = prepare_inputs(seq, FitConfig())
-    model = inputs.body_model
     w2c = np.asarray(seq.camera.world_to_camera, dtype=np.float64)
     R, t = (torch.as_tensor(x, dtype=torch.float32) for x in (w2c[:3, :3], w2c[:3, 3]))
-    bodies = transform_params(model, params_np_to_torch(seq.gt.body), R, t).index(torch.as_tensor(frames))
+    bodies = transform_params(inputs.body_model, params_np_to_torch(seq.gt.body), R, t)
+    return inputs, bodies.index(torch.as_tensor(frames))
+
+
+def sequence_ceiling(seq, frames: np.ndarray, inputs, bodies, stage3: Stage3Config) -> dict:
+    """Region error sums (mm) of the rest mesh and of Stage 3 from the true ``bodies`` on ``frames``."""
     probs = inputs.gt_body_contacts[frames].astype(np.float32)
-    out = run_stage3(bodies, inputs.keypoints[frames], probs, inputs.scene_cam, inputs.K, inputs.dist, model, stage3)
-    c2w = np.linalg.inv(w2c)
+    out = run_stage3(bodies, inputs.keypoints[frames], probs, inputs.scene_cam, inputs.K, inputs.dist,
+                     inputs.body_model, stage3)
+    c2w = np.linalg.inv(np.asarray(seq.camera.world_to_camera, dtype=np.float64))
     pred = out.scene_vertices @ c2w[:3, :3].T + c2w[:3, 3]
     gt, rest = seq.gt.scene_vertices[frames], seq.scene.vertices
     before = scene_deformation_error(np.broadcast_to(rest, gt.shape), gt, rest)
     after = scene_deformation_error(pred, gt, rest)
     region = before.region_mask
-    moved = out.diagnostics.n_movable > 0
-    movable = (out.scene_vertices != np.asarray(inputs.scene_cam.vertices)).any(axis=-1)  # bitwise: rigid stay
-    return {"n_region": int(region.sum()), "frames_with_area": int(moved.sum()),
+    # Stage 3 leaves every vertex it does not move bitwise at its rest position.
+    moved = (out.scene_vertices != np.asarray(inputs.scene_cam.vertices)).any(axis=-1)
+    return {"n_region": int(region.sum()), "frames_with_area": int((out.diagnostics.n_movable > 0).sum()),
             "rest_sum_mm": float(before.per_vertex_mm[region].sum()),
             "pred_sum_mm": float(after.per_vertex_mm[region].sum()),
-            "rest_sum_outside_moved_mm": float(before.per_vertex_mm[region & ~movable].sum())}
+            "rest_sum_outside_moved_mm": float(before.per_vertex_mm[region & ~moved].sum())}
 
 
 def main() -> int:
@@ -80,9 +84,10 @@ def main() -> int:
     for entry in read_dataset(args.data):
         seq = read_sequence(entry)
         frames = np.arange(0, len(seq.frames), args.every)
+        inputs, bodies = true_bodies(seq, frames)
         per = {}
         for name, cfg in configs.items():
-            r = sequence_ceiling(seq, frames, cfg)
+            r = sequence_ceiling(seq, frames, inputs, bodies, cfg)
             per[name] = r
             totals[name] += [r["rest_sum_mm"], r["pred_sum_mm"], r["rest_sum_outside_moved_mm"]]
             ratio = r["pred_sum_mm"] / r["rest_sum_mm"] if r["rest_sum_mm"] else float("nan")

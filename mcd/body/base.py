@@ -6,7 +6,6 @@ P articulated pose joints (the root excluded), S shape coefficients.
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
