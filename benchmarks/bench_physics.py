@@ -27,7 +27,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 from mcd.body import load_body_model  # noqa: E402
 from synth.motion import MotionAnchor, make_motion  # noqa: E402
-from synth.physics.simulate import SimConfig, simulate_sequence  # noqa: E402
+from synth.physics.config import SimConfig  # noqa: E402
+from synth.physics.simulate import simulate_sequence  # noqa: E402
 from synth.scenes import FURNITURE_TYPES, Room, SceneRecipe, build_scene, default_recipe  # noqa: E402
 
 #: An adult of about 67 kg, 1.8 m at Anny's scale.
@@ -49,11 +50,11 @@ def run(furniture_type: str, frames: int, edge: float, body, seed: int = 0, node
     build = build_scene(recipe(furniture_type), edge_length=edge)
     name, support = MOTION[furniture_type]
     motion = make_motion(name, body, MotionAnchor.from_scene(build, support), num_frames=frames, seed=seed, shape=ADULT)
-    config = SimConfig(support=support, on_failure="record")
+    config = SimConfig()
     if node_spacing is not None:
         config = dataclasses.replace(config, mjcf=dataclasses.replace(config.mjcf, node_spacing=node_spacing))
     t0 = time.perf_counter()
-    gt = simulate_sequence(build, body, motion, config, seed=seed)
+    gt = simulate_sequence(build, body, motion, config, seed=seed, support=support, on_failure="record")
     return build, gt, time.perf_counter() - t0
 
 

@@ -19,7 +19,8 @@ import os
 import platform
 from dataclasses import replace
 
-from synth.physics.mjcf import MjcfOptions, indentation_probe
+from synth.physics.config import MjcfOptions
+from synth.physics.mjcf import indentation_probe
 from synth.scenes import build_scene, default_recipe
 
 SUPPORT = {"sofa": "seat_0", "bed": "lying", "beanbag": "seat", "stool": "seat", "slab": "seat"}

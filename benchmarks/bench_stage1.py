@@ -1,7 +1,7 @@
 """Stage-1 seconds per frame (amortised over a T-frame sequence) and accuracy on synthetic views.
 
 Each set is one camera view of T posed Anny bodies (40% seated, 27% lying, 33% standing; poses
-from synth.motion's body configurations, camera 2-4 m, 640x480, 50-70 deg FOV, azimuth within
+from synth.motion's postures, camera 2-4 m, 640x480, 50-70 deg FOV, azimuth within
 +-75 deg of the body's facing; see tests/test_stage1.py::synthetic_view), ground-truth keypoints
 of the full-resolution model. Reported per condition: PA-PJE and PJE on the main joints (mm,
 validation.metrics), wall-clock and process-CPU seconds per frame (CPU time is what a shared

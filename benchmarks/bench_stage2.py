@@ -28,7 +28,8 @@ from mcd.body import load_body_model  # noqa: E402
 from mcd.geometry import subdivide  # noqa: E402
 from mcd.io.structures import SceneMesh  # noqa: E402
 from mcd.stages.raycast_contacts import SceneIndex  # noqa: E402
-from mcd.stages.stage2 import Stage2Config, run_stage2  # noqa: E402
+from mcd.stages.stage2 import run_stage2  # noqa: E402
+from mcd.stages.stage2_config import Stage2Config  # noqa: E402
 from tests.test_stage2 import seated_scene  # noqa: E402
 
 

@@ -22,7 +22,8 @@ from mcd.body import BodyParams, load_body_model
 from mcd.camera import project_points
 from mcd.geometry import InsideIndex
 from mcd.stages.raycast_contacts import world_to_camera_scene
-from mcd.stages.stage3 import Stage3Config, run_stage3
+from mcd.stages.stage3 import run_stage3
+from mcd.stages.stage3_config import Stage3Config
 from synth.motion import CLEARANCE, MotionAnchor, anchor_frame, seated_shift
 from synth.scenes import SceneRecipe, Sofa, build_scene
 

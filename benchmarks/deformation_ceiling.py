@@ -31,7 +31,8 @@ from mcd.body.base import transform_params  # noqa: E402
 from mcd.io import read_dataset, read_sequence  # noqa: E402
 from mcd.io.versions import package_versions  # noqa: E402
 from mcd.pipeline import FitConfig, prepare_inputs  # noqa: E402
-from mcd.stages.stage3 import Stage3Config, run_stage3  # noqa: E402
+from mcd.stages.stage3 import run_stage3  # noqa: E402
+from mcd.stages.stage3_config import Stage3Config  # noqa: E402
 from validation.evaluate import params_np_to_torch  # noqa: E402
 from validation.metrics import scene_deformation_error  # noqa: E402
 

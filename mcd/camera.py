@@ -1,6 +1,6 @@
 """Pinhole camera with OpenCV distortion (k1, k2, p1, p2, k3).
 
-Conventions (DESIGN.md section 3): the camera frame is OpenCV's (x right, y down,
+Conventions (docs/conventions.md, Frames): the camera frame is OpenCV's (x right, y down,
 z forward); pixel (u, v) has u along the image width, and pixel centres sit at
 integer coordinates. The OpenGL camera used by pyrender (y up, z backward, pixel
 centres at half-integers) is reached only through
@@ -19,11 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from mcd.io.structures import CameraInfo
 from mcd.tolerances import MIN_PROJECT_DEPTH, UNDISTORT_TOL_PX
 
 __all__ = [
-    "Camera",
     "PyrenderIntrinsics",
     "distort_normalized",
     "project_points",
@@ -289,70 +287,3 @@ def intrinsics_from_fov(width: int, height: int, fov_deg: float, axis: str = "ve
     f = 0.5 * extent / math.tan(0.5 * math.radians(fov_deg))
     return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
-
-# ----------------------------------------------------------------------------- the camera object
-@dataclass(eq=False)
-class Camera:
-    """A static camera: a thin holder over the pure functions above.
-
-    K: (3, 3) float64. dist: (5,) float64 k1, k2, p1, p2, k3.
-    world_to_camera: (4, 4) float64, world -> OpenCV camera frame.
-    width, height: image size in pixels.
-    """
-
-    K: np.ndarray
-    dist: np.ndarray
-    world_to_camera: np.ndarray
-    width: int
-    height: int
-
-    def __post_init__(self) -> None:
-        self.K = np.asarray(self.K, dtype=np.float64)
-        self.dist = np.asarray(self.dist, dtype=np.float64).reshape(-1)
-        self.world_to_camera = np.asarray(self.world_to_camera, dtype=np.float64)
-        if self.K.shape != (3, 3):
-            raise ValueError(f"Camera.K: expected shape (3, 3), got {self.K.shape}")
-        if self.dist.shape != (5,):
-            raise ValueError(f"Camera.dist: expected shape (5,), got {self.dist.shape}")
-        if self.world_to_camera.shape != (4, 4):
-            raise ValueError(
-                f"Camera.world_to_camera: expected shape (4, 4), got {self.world_to_camera.shape}")
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise ValueError(f"Camera: expected positive width/height, got {self.width}x{self.height}")
-        self.width, self.height = int(self.width), int(self.height)
-
-    @classmethod
-    def from_info(cls, info: CameraInfo) -> "Camera":
-        return cls(K=info.K, dist=info.dist, world_to_camera=info.world_to_camera,
-                   width=info.width, height=info.height)
-
-    def to_info(self) -> CameraInfo:
-        return CameraInfo(K=self.K.copy(), dist=self.dist.copy(),
-                          world_to_camera=self.world_to_camera.copy(),
-                          width=self.width, height=self.height)
-
-    @property
-    def camera_to_world(self) -> np.ndarray:
-        """(4, 4) OpenCV camera -> world transform."""
-        return np.linalg.inv(self.world_to_camera)
-
-    @property
-    def center_world(self) -> np.ndarray:
-        """(3,) camera centre in world coordinates."""
-        return self.camera_to_world[:3, 3]
-
-    def project_world(self, points_world):
-        """(..., 3) world points -> (..., 2) distorted pixels."""
-        return project_points(world_to_camera_points(points_world, self.world_to_camera), self.K, self.dist)
-
-    def project(self, points_cam):
-        """(..., 3) camera-frame points -> (..., 2) distorted pixels."""
-        return project_points(points_cam, self.K, self.dist)
-
-    def pixels_to_rays(self, uv):
-        """(..., 2) pixels -> (..., 3) unit ray directions in the camera frame."""
-        return pixels_to_rays(uv, self.K, self.dist)
-
-    def opengl_pose(self) -> np.ndarray:
-        """(4, 4) pyrender camera node pose; see :func:`opencv_to_opengl_camera_pose`."""
-        return opencv_to_opengl_camera_pose(self.world_to_camera)

@@ -1,6 +1,6 @@
 """The method registry: each method composes the stages into a MethodResult.
 
-Methods (DESIGN.md section 6): ``smplifyx`` (Stage 1), ``mcd_s1s2`` (Stages 1+2),
+Methods: ``smplifyx`` (Stage 1), ``mcd_s1s2`` (Stages 1+2),
 ``mcd_full`` (Stages 1+2+3), ``prox`` and ``posa`` (baselines on the Stage-1
 start). All run in the camera frame; results are written with
 ``coord_frame="camera"`` (the evaluator maps them to the world).
@@ -19,7 +19,6 @@ from mcd.body import BodyModel, BodyParams, load_body_model
 from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
 from mcd.config import config_to_dict
 from mcd.io import BodyParamsNP, MethodResult, SceneMesh, Sequence, package_versions
-from mcd.io.results import FLAG_FALLBACK_STAGE1
 from mcd.contacts import (
     ESTIMATORS,
     GeometricContactConfig,
@@ -31,12 +30,16 @@ from mcd.contacts import (
 from mcd.stages.config import Stage1Config
 from mcd.stages.stage1 import Stage1Result, fit_stage1
 from mcd.stages.raycast_contacts import world_to_camera_scene
-from mcd.stages.stage2 import Stage2Config, Stage2Result, run_stage2
-from mcd.stages.stage3 import Stage3Config, run_stage3
+from mcd.stages.report import FrameReport, merge_reports
+from mcd.stages.stage2 import run_stage2
+from mcd.stages.stage2_result import Stage2Result
+from mcd.stages.stage2_config import Stage2Config
+from mcd.stages.stage3 import run_stage3
+from mcd.stages.stage3_config import Stage3Config
 
 
 @dataclass(frozen=True)
-class BodyConfig:
+class BodyModelConfig:
     """Which body model the methods fit: ``kind`` "anny" or "smplx" (``model_path`` needed)."""
 
     kind: str = "anny"
@@ -44,7 +47,7 @@ class BodyConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in ("anny", "smplx"):
-            raise ValueError(f"BodyConfig.kind: expected 'anny' or 'smplx', got {self.kind!r}")
+            raise ValueError(f"BodyModelConfig.kind: expected 'anny' or 'smplx', got {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -52,10 +55,9 @@ class ContactsConfig:
     """The body-centric contact estimator: ``kind`` one of ``mcd.contacts.ESTIMATORS``.
 
     temporal_window: the default estimator's probabilities are averaged over this many frames on
-        either side (:func:`mcd.contacts.temporal_mean`; 0: per frame). Stage 1's poses jitter from
-        frame to frame while contacts change slowly: on the seated and lying frames of `standard`,
-        +-2 frames raised precision / recall from 0.592 / 0.604 to 0.626 / 0.620 (0.607 / 0.595 to
-        0.641 / 0.612 on the seed-1 `standard` set). The oracles are left as configured.
+        either side (:func:`mcd.contacts.temporal_mean`; 0: per frame), 2: Stage 1's poses jitter from
+        frame to frame while contacts change slowly (docs/method.md). The oracles are left as
+        configured.
     """
 
     kind: str = "default"
@@ -74,7 +76,7 @@ class ContactsConfig:
 class FitConfig:
     """Everything a method run depends on; stored with every result."""
 
-    body: BodyConfig = field(default_factory=BodyConfig)
+    body: BodyModelConfig = field(default_factory=BodyModelConfig)
     stage1: Stage1Config = field(default_factory=Stage1Config)
     contacts: ContactsConfig = field(default_factory=ContactsConfig)
     stage2: Stage2Config = field(default_factory=Stage2Config)
@@ -125,16 +127,16 @@ def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
 class MethodOutput:
     """What a method function returns before it is packed into a MethodResult.
 
-    params: (T, ...) bodies in the camera frame; flags: T lists of strings;
-    losses: T dicts; stage_seconds: {stage: seconds for the whole sequence};
+    params: (T, ...) bodies in the camera frame; reports: T FrameReports, the merged per-frame
+    flags and losses of the stages that ran (each result names its own keys);
+    stage_seconds: {stage: seconds for the whole sequence};
     scene_vertices: (T, N, 3) deformed scene in the camera frame, or None;
     body_contacts: (T, V) bool contact labels, or None.
     hits: the Stage-2 raycast hits (``mcd.stages.raycast_contacts.FrameHits`` per frame), or None.
     """
 
     params: BodyParams
-    flags: list[list[str]]
-    losses: list[dict[str, float]]
+    reports: list[FrameReport]
     stage_seconds: dict[str, float]
     scene_vertices: np.ndarray | None = None
     body_contacts: np.ndarray | None = None
@@ -146,11 +148,8 @@ def _stage1(inputs: FitInputs, cfg: FitConfig) -> Stage1Result:
 
 
 def _stage1_output(s1: Stage1Result) -> MethodOutput:
-    return MethodOutput(
-        params=s1.params, flags=[list(f) for f in s1.flags],
-        losses=[{"stage1": float(v), "stage1_reprojection_px": float(r)} for v, r in zip(s1.loss, s1.reprojection_px)],
-        stage_seconds={"stage1": float(s1.timings.get("total", 0.0))},
-    )
+    return MethodOutput(params=s1.params, reports=s1.frame_reports(),
+                        stage_seconds={"stage1": float(s1.timings.get("total", 0.0))})
 
 
 def estimate_contacts(inputs: FitInputs, cfg: FitConfig, params: BodyParams) -> np.ndarray:
@@ -183,13 +182,7 @@ def _stage2(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result, probs: np.ndarr
 def _stage2_output(s1: Stage1Result, s2: Stage2Result, probs: np.ndarray) -> MethodOutput:
     out = _stage1_output(s1)
     out.params = s2.params
-    unplaced = s2.fallback.all()  # no frame was placed: the Stage-1 bodies are reported (Stage 3 keeps them)
-    for t in range(len(out.flags)):
-        if s2.fallback[t]:
-            out.flags[t].append(f"stage2_fallback:{s2.flags[t]}")
-        if unplaced:
-            out.flags[t].append(FLAG_FALLBACK_STAGE1)
-        out.losses[t].update({f"stage2_{k}": float(v[t]) for k, v in s2.losses.items()})
+    out.reports = merge_reports(out.reports, s2.frame_reports())
     out.stage_seconds["stage2"] = float(s2.timings.total)
     out.body_contacts = contact_labels(probs)
     out.hits = s2.hits
@@ -216,9 +209,7 @@ def run_mcd_full(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     s3 = run_stage3(s2, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
                     cfg.stage3, cfg.stage2)
     out.params = s3.params
-    for t, losses in enumerate(s3.frame_losses()):
-        out.flags[t].extend(f"stage3_{f}" for f in s3.flags[t])
-        out.losses[t].update({f"stage3_{k}": float(v) for k, v in losses.items()})
+    out.reports = merge_reports(out.reports, s3.frame_reports())
     out.stage_seconds["stage3"] = float(s3.diagnostics.timings.total)
     out.stage_seconds["contacts"] = (time.perf_counter() - start - out.stage_seconds["stage2"]
                                      - out.stage_seconds["stage3"])
@@ -226,13 +217,11 @@ def run_mcd_full(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     return out
 
 
-def _baseline_output(s1: Stage1Result, res: BaselineResult, name: str) -> MethodOutput:
+def _baseline_output(s1: Stage1Result, res: BaselineResult) -> MethodOutput:
     out = _stage1_output(s1)
     out.params = res.params
-    for t in range(len(out.flags)):
-        out.flags[t].extend(f"{name}_{f}" for f in res.flags[t])
-        out.losses[t].update({f"{name}_{k}": float(v[t]) for k, v in res.losses.items()})
-    out.stage_seconds[name] = float(res.timings.total)
+    out.reports = merge_reports(out.reports, res.frame_reports())
+    out.stage_seconds[res.method] = float(res.timings.total)
     return out
 
 
@@ -241,7 +230,7 @@ def run_prox_method(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     s1 = _stage1(inputs, cfg)
     res = run_prox(s1.params, inputs.keypoints, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
                    cfg.prox)
-    out = _baseline_output(s1, res, "prox")
+    out = _baseline_output(s1, res)
     out.body_contacts = contact_labels(estimate_contacts(inputs, cfg, res.params))
     return out
 
@@ -252,7 +241,7 @@ def run_posa_method(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     probs = estimate_contacts(inputs, cfg, s1.params)
     res = run_posa(s1.params, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist,
                    inputs.body_model, cfg.posa)
-    out = _baseline_output(s1, res, "posa")
+    out = _baseline_output(s1, res)
     out.body_contacts = contact_labels(probs)
     return out
 
@@ -288,8 +277,7 @@ def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> Me
     total = time.perf_counter() - start
     per_frame = {f"{k}": v / T for k, v in out.stage_seconds.items()}
     per_frame["other"] = max(total / T - sum(per_frame.values()), 0.0)
-    diagnostics = [{"flags": sorted(set(out.flags[t])), "losses": out.losses[t], "timings_s": per_frame}
-                   for t in range(T)]
+    diagnostics = [{"flags": sorted(set(r.flags)), "losses": r.losses, "timings_s": per_frame} for r in out.reports]
     for name, value in (("params.pose", out.params.pose), ("params.transl", out.params.transl)):
         if not torch.isfinite(value).all():
             raise FloatingPointError(f"{method} on {seq.name}: non-finite {name} in the output")

@@ -1,6 +1,6 @@
 """Numerical tolerances used across the package, in one place.
 
-Units follow DESIGN.md section 3: metres, radians, pixels for image quantities.
+Units follow docs/conventions.md: metres, radians, pixels for image quantities.
 """
 
 #: Smallest length treated as non-zero (m); guards divisions by edge lengths, norms.

@@ -1,4 +1,4 @@
-"""``mcd generate``: synthetic benchmark datasets with exact ground truth.
+"""Synthetic benchmark datasets with exact ground truth (the library of ``mcd generate``).
 
 For each sequence: build a scene (``synth.scenes``), make a motion on its support surface
 (``synth.motion``), settle it with the physics (``synth.physics``), render every frame
@@ -17,12 +17,11 @@ Resume: a sequence whose folder is complete (``sequence_complete``) is skipped; 
 are written atomically, so an interrupted run leaves finished sequences and nothing else.
 Re-running into a folder made with another config or seed is an error.
 
-Importing this module is cheap (the CLI imports it for every command); the heavy
-packages load when a dataset is generated.
+Importing this module is cheap (the CLI, ``validation.cli.generate``, imports it for every
+command); the heavy packages load when a dataset is generated.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -30,10 +29,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from synth.config import ConfigError, GeneratorConfig, config_to_dict, load_config, preset
+from mcd.config import ConfigError, config_to_dict
+from synth.config import GeneratorConfig, preset
 
-__all__ = ["GenerationReport", "SequencePlan", "SequenceRejected", "add_parser", "generate", "generate_sequence",
-           "main_generate", "plan_sequences", "run", "write_preview"]
+__all__ = ["GenerationReport", "SequencePlan", "SequenceRejected", "generate", "generate_sequence", "plan_sequences",
+           "write_preview"]
 
 #: Support surface each motion is anchored to (see ``synth.motion``).
 MOTION_SUPPORT = {"sit_down": "seat", "seated_shift": "seat", "get_up": "seat", "lie_down": "lying"}
@@ -113,8 +113,8 @@ def _sample_shape(cfg: GeneratorConfig, model, rng):
 _TIMING_KEYS = ("wall_time", "sim_time", "frames_per_second", "steps_per_second")
 
 
-def _simulate(build, model, motion, rng):
-    """The physics step: settle the motion on the scene.
+def _simulate(build, model, motion, physics, rng):
+    """The physics step: settle the motion on the scene with the settings ``physics`` (a SimConfig).
 
     Returns the GroundTruth (world frame) with the timings removed from sim_meta.
     """
@@ -122,7 +122,7 @@ def _simulate(build, model, motion, rng):
     from synth.physics.simulate import simulate_sequence
 
     try:
-        gt = simulate_sequence(build, model, motion, seed=int(rng.integers(2**31 - 1)))
+        gt = simulate_sequence(build, model, motion, physics, seed=int(rng.integers(2**31 - 1)))
     except (SimulationError, ValueError) as exc:  # ValueError: the motion does not fit the scene
         raise SequenceRejected(f"physics: {exc}") from exc
     return dataclasses.replace(gt, sim_meta={k: v for k, v in gt.sim_meta.items() if k not in _TIMING_KEYS})
@@ -316,7 +316,7 @@ def _attempt_sequence(cfg: GeneratorConfig, plan: SequencePlan, model, attempt: 
     anchor = MotionAnchor.from_scene(build, support)
     motion = make_motion(plan.motion, model, anchor, num_frames=cfg.motion.frames, fps=cfg.motion.fps,
                          seed=int(rng["motion"].integers(2**31 - 1)), shape=shape)
-    gt = _simulate(build, model, motion, rng["physics"])
+    gt = _simulate(build, model, motion, cfg.physics, rng["physics"])
     T = gt.vertices.shape[0]
     if T != cfg.motion.frames:
         raise ValueError(f"simulation returned {T} frames, expected motion.frames = {cfg.motion.frames}")
@@ -497,9 +497,6 @@ def generate(
         raise TypeError(f"config: expected a preset name or a GeneratorConfig, got {type(config).__name__}")
     if seed is not None:
         cfg = dataclasses.replace(cfg, seed=seed)
-    from synth.config import validate
-
-    validate(cfg)
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
     plans = plan_sequences(cfg)
@@ -560,51 +557,3 @@ def generate(
     write_json(out / "failures.json", dict(sorted(failed.items())))
     return GenerationReport(out, sorted(written), [p.name for p in done], frames, time.perf_counter() - t0,
                             failed=dict(sorted(failed.items())))
-
-
-# ----------------------------------------------------------------------------- CLI
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Register ``generate`` on an argparse subparsers object (sets ``func``)."""
-    p = subparsers.add_parser(
-        "generate", help="generate a synthetic dataset with exact ground truth",
-        description="Generate (or resume) a synthetic dataset in format v1.",
-    )
-    p.add_argument("--preset", default="quick", help="named preset: quick (CI) or standard (benchmark)")
-    p.add_argument("--config", type=Path, default=None, help="YAML/JSON file overriding preset parameters")
-    p.add_argument("--seed", type=int, default=None, help="master seed (overrides the config)")
-    p.add_argument("--out", type=Path, required=True, help="dataset folder (resumed when it exists)")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
-    p.add_argument("--preview", action="store_true", help="write a contact-sheet PNG per sequence")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``mcd generate`` from parsed arguments; returns the exit status."""
-    try:
-        cfg = load_config(args.preset, args.config, seed=args.seed)
-    except ConfigError as exc:
-        print(f"mcd generate: {exc}", file=sys.stderr)
-        return 2
-    report = generate(cfg, args.out, workers=args.workers, preview=args.preview, progress=not args.no_progress)
-    print(f"mcd generate: {len(report.written)} sequences written, {len(report.skipped)} already complete, "
-          f"{report.frames} frames in {report.seconds:.1f} s ({report.frames_per_second:.2f} frames/s) "
-          f"-> {report.out_dir}")
-    if report.failed:
-        print(f"mcd generate: {len(report.failed)} sequence(s) failed after every attempt: "
-              f"{', '.join(report.failed)} (reasons in {report.out_dir / 'failures.json'})", file=sys.stderr)
-        return 1
-    return 0
-
-
-def main_generate(argv: list[str] | None = None) -> int:
-    """``mcd generate`` as a function (argv without the command name)."""
-    parser = argparse.ArgumentParser(prog="mcd")
-    add_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["generate", *(sys.argv[1:] if argv is None else argv)])
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main_generate())

@@ -6,9 +6,9 @@ frame*): origin at the support's rest centre (``SupportSurface.centre``), z up, 
 (facing -y, left at +x) is thus a person facing the way the furniture faces; the floor
 is the plane z = -surface_height. :func:`anchor_frame` maps the anchor frame to the world.
 
-Every motion is a blend of a few key body configurations (:class:`BodyConfig`, anatomical
-angles) driven by smooth timing curves, plus smooth joint-angle noise; the root is then
-placed by contact rules computed with the body model itself (feet planted on the floor,
+Every motion is a blend of a few key postures (:class:`Posture`, anatomical angles)
+driven by smooth timing curves, plus smooth joint-angle noise; the root is then placed
+by contact rules computed with the body model itself (feet planted on the floor,
 buttocks or back on the rest support surface). The physics simulation settles the final
 height. Randomised by seed: phenotype, timing, key angles and noise.
 
@@ -29,13 +29,13 @@ from mcd.body import PART_NAMES, BodyModel
 __all__ = [
     "Motion",
     "MotionAnchor",
-    "BodyConfig",
+    "Posture",
     "JOINT_LIMITS",
     "MOTIONS",
     "anchor_frame",
     "make_motion",
     "sample_shape",
-    "config_to_pose",
+    "posture_to_pose",
     "sit_down",
     "seated_shift",
     "lie_down",
@@ -162,10 +162,10 @@ class Motion:
         return go, self.transl @ R.T + np.asarray(origin, float)
 
 
-# ----------------------------------------------------------------------------- body configs
+# ----------------------------------------------------------------------------- postures
 @dataclass(frozen=True)
-class BodyConfig:
-    """A key body configuration in anatomical angles (radians), blended linearly over time.
+class Posture:
+    """A key posture in anatomical angles (radians), blended linearly over time.
 
     hip: thigh flexion (+ forward). knee: flexion (+ shank backwards). ankle: plantar flexion;
     None keeps the soles parallel to the floor. trunk: forward flexion spread over the
@@ -189,7 +189,7 @@ class BodyConfig:
     arm_twist: float = 0.0
     elbow: float = 0.3
 
-    def blend(self, other: "BodyConfig", w: float) -> "BodyConfig":
+    def blend(self, other: "Posture", w: float) -> "Posture":
         """(1 - w) self + w other, field by field."""
         out = {}
         for f in fields(self):
@@ -198,11 +198,11 @@ class BodyConfig:
                 out[f.name] = None
             else:
                 out[f.name] = (1.0 - w) * a + w * b
-        return BodyConfig(**out)
+        return Posture(**out)
 
 
-def config_to_pose(cfg: BodyConfig, model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
-    """(pose (P, 3), global_orient (3,)) of a configuration for ``model`` (Anny rig).
+def posture_to_pose(posture: Posture, model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """(pose (P, 3), global_orient (3,)) of a posture for ``model`` (Anny rig).
 
     Anny's 'local-ref' rotations compose down the chain in rest-aligned axes, so a child's
     flexion adds to its parent's about the same world axis in the sagittal plane.
@@ -213,22 +213,23 @@ def config_to_pose(cfg: BodyConfig, model: BodyModel) -> tuple[np.ndarray, np.nd
         pose[model.pose_index([name])[0]] = rotvec
 
     # The sole's pitch in the world is -lean - hip + knee + ankle (about x): zero keeps it flat.
-    ankle = cfg.lean + cfg.hip - cfg.knee if cfg.ankle is None else cfg.ankle
+    ankle = posture.lean + posture.hip - posture.knee if posture.ankle is None else posture.ankle
     for s, sign in (("L", 1.0), ("R", -1.0)):
-        put(f"upperleg01.{s}", (Rotation.from_rotvec([0.0, -sign * cfg.abduction, 0.0])
-                                * Rotation.from_rotvec([-cfg.hip, 0.0, 0.0])).as_rotvec())
-        put(f"lowerleg01.{s}", [cfg.knee, 0.0, 0.0])
+        put(f"upperleg01.{s}", (Rotation.from_rotvec([0.0, -sign * posture.abduction, 0.0])
+                                * Rotation.from_rotvec([-posture.hip, 0.0, 0.0])).as_rotvec())
+        put(f"lowerleg01.{s}", [posture.knee, 0.0, 0.0])
         put(f"foot.{s}", [ankle, 0.0, 0.0])
         # Lower the arm to the side, turn it inwards about its (then vertical) axis, flex it forward.
-        arm = (Rotation.from_rotvec([-cfg.shoulder, 0.0, 0.0]) * Rotation.from_rotvec([0.0, 0.0, -sign * cfg.arm_twist])
-               * Rotation.from_rotvec([0.0, sign * cfg.arm_down, 0.0]))
+        arm = (Rotation.from_rotvec([-posture.shoulder, 0.0, 0.0])
+               * Rotation.from_rotvec([0.0, 0.0, -sign * posture.arm_twist])
+               * Rotation.from_rotvec([0.0, sign * posture.arm_down, 0.0]))
         put(f"upperarm01.{s}", arm.as_rotvec())
         axis = _ELBOW_AXIS_L * np.array([1.0, 1.0, sign])
-        put(f"lowerarm01.{s}", (cfg.elbow - _REST_ELBOW) * axis)
+        put(f"lowerarm01.{s}", (posture.elbow - _REST_ELBOW) * axis)
     for name in _SPINE:
-        put(name, [cfg.trunk / len(_SPINE), cfg.side / len(_SPINE), 0.0])
-    put("neck01", [cfg.neck, 0.0, 0.0])
-    return pose, np.array([-cfg.lean, 0.0, 0.0])
+        put(name, [posture.trunk / len(_SPINE), posture.side / len(_SPINE), 0.0])
+    put("neck01", [posture.neck, 0.0, 0.0])
+    return pose, np.array([-posture.lean, 0.0, 0.0])
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -305,34 +306,34 @@ class _Poser:
             return self.model(p).vertices.double().numpy()
 
 
-def _frames(configs: list[BodyConfig], model: BodyModel, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(pose (T, P, 3), global_orient (T, 3)) of T configurations plus (T, P, 3) noise on
+def _frames(postures: list[Posture], model: BodyModel, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pose (T, P, 3), global_orient (T, 3)) of T postures plus (T, P, 3) noise on
     the driven joints."""
-    pose, go = zip(*(config_to_pose(c, model) for c in configs))
+    pose, go = zip(*(posture_to_pose(c, model) for c in postures))
     pose = np.stack(pose)
     driven = model.pose_index(list(JOINT_LIMITS))
     pose[:, driven] += noise[:, driven]
     return pose, np.stack(go)
 
 
-def _seated_config(rng: np.random.Generator) -> BodyConfig:
-    return BodyConfig(hip=np.radians(rng.uniform(80, 92)), knee=np.radians(85), trunk=np.radians(rng.uniform(0, 8)),
-                      abduction=np.radians(rng.uniform(3, 10)), shoulder=np.radians(rng.uniform(15, 30)),
-                      arm_down=np.radians(rng.uniform(30, 36)), elbow=np.radians(rng.uniform(55, 75)))
+def _seated_posture(rng: np.random.Generator) -> Posture:
+    return Posture(hip=np.radians(rng.uniform(80, 92)), knee=np.radians(85), trunk=np.radians(rng.uniform(0, 8)),
+                   abduction=np.radians(rng.uniform(3, 10)), shoulder=np.radians(rng.uniform(15, 30)),
+                   arm_down=np.radians(rng.uniform(30, 36)), elbow=np.radians(rng.uniform(55, 75)))
 
 
-def _fit_knee(poser: _Poser, cfg: BodyConfig, floor_gap: float, anchor: MotionAnchor) -> BodyConfig:
+def _fit_knee(poser: _Poser, posture: Posture, floor_gap: float, anchor: MotionAnchor) -> Posture:
     """Knee flexion that puts the soles ``floor_gap`` above the floor while the thighs rest
     on the seat. Searched between 40 degrees and the hip flexion (vertical shins, lowest
     feet), where the gap falls monotonically; the nearer end when out of reach."""
     seat = poser.mask("gluteus", "thigh_left", "thigh_right")
     feet = poser.mask("sole_left", "sole_right", "foot_left", "foot_right")
-    knees = np.linspace(np.radians(40), max(cfg.hip, np.radians(41)), 16)
-    trial = [replace(cfg, knee=float(k)) for k in knees]
+    knees = np.linspace(np.radians(40), max(posture.hip, np.radians(41)), 16)
+    trial = [replace(posture, knee=float(k)) for k in knees]
     pose, go = _frames(trial, poser.model, np.zeros((len(trial), len(poser.model.pose_joint_names), 3)))
     v = poser.vertices(pose, go)
     gap = _seat_root_z(v, seat) + v[:, feet, 2].min(axis=1) + anchor.surface_height
-    return replace(cfg, knee=float(np.interp(floor_gap, gap[::-1], knees[::-1])))
+    return replace(posture, knee=float(np.interp(floor_gap, gap[::-1], knees[::-1])))
 
 
 def _seat_root_z(v: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -373,21 +374,21 @@ def _sit_sequence(model, anchor, num_frames, fps, seed, shape, noise_deg, name, 
     start = rng.uniform(0.08, 0.22)
     end = rng.uniform(0.7, 0.85)
     poser = _Poser(model, shape)
-    seated = _seated_config(rng)
+    seated = _seated_posture(rng)
     floor_gap = rng.uniform(0.02, 0.05)
     seated = _fit_knee(poser, seated, floor_gap, anchor)
-    standing = BodyConfig(hip=np.radians(rng.uniform(0, 5)), knee=np.radians(rng.uniform(2, 8)),
-                          trunk=np.radians(rng.uniform(0, 4)), shoulder=np.radians(rng.uniform(0, 10)),
-                          arm_down=np.radians(rng.uniform(32, 38)), elbow=np.radians(rng.uniform(10, 25)))
+    standing = Posture(hip=np.radians(rng.uniform(0, 5)), knee=np.radians(rng.uniform(2, 8)),
+                       trunk=np.radians(rng.uniform(0, 4)), shoulder=np.radians(rng.uniform(0, 10)),
+                       arm_down=np.radians(rng.uniform(32, 38)), elbow=np.radians(rng.uniform(10, 25)))
     lean_peak = np.radians(rng.uniform(20, 35))
     s = _ramp(t, start, end)           # 0 standing -> 1 seated
     bump = _bump(t, start, end)         # forward trunk lean while lowering
     if reverse:
         s, bump = s[::-1], bump[::-1]
-    configs = [replace(standing.blend(seated, w), trunk=standing.blend(seated, w).trunk + lean_peak * b)
+    postures = [replace(standing.blend(seated, w), trunk=standing.blend(seated, w).trunk + lean_peak * b)
                for w, b in zip(s, bump)]
     noise = np.radians(noise_deg) * _noise(rng, T, fps, len(model.pose_joint_names) * 3, 1.0).reshape(T, -1, 3)
-    pose, go = _frames(configs, model, noise)
+    pose, go = _frames(postures, model, noise)
     v = poser.vertices(pose, go)
 
     seat_mask = poser.mask("gluteus", "thigh_left", "thigh_right")
@@ -448,7 +449,7 @@ def seated_shift(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, f
     T = int(num_frames)
     t = np.linspace(0.0, 1.0, T)
     poser = _Poser(model, shape)
-    seated = _fit_knee(poser, _seated_config(rng), rng.uniform(0.02, 0.05), anchor)
+    seated = _fit_knee(poser, _seated_posture(rng), rng.uniform(0.02, 0.05), anchor)
     lean_start = rng.uniform(0.5, 0.65)
     shift_amp = rng.uniform(0.03, 0.06)
     side_amp = np.radians(rng.uniform(4, 9))
@@ -461,11 +462,11 @@ def seated_shift(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, f
             * (1 - _ramp(t, lean_start - 0.1, lean_start)))
     lean = max_lean * _ramp(t, lean_start, min(lean_start + 0.3, 1.0))
     # Reclining opens the hips and the shoulders so thighs and hands stay where they were.
-    configs = [replace(seated, side=float(side_amp * w), lean=float(l), hip=float(seated.hip - l),
+    postures = [replace(seated, side=float(side_amp * w), lean=float(l), hip=float(seated.hip - l),
                        shoulder=float(seated.shoulder - l), trunk=float(seated.trunk * (1 - l / max_lean)))
                for w, l in zip(sway, lean)]
     noise = np.radians(noise_deg) * _noise(rng, T, fps, len(model.pose_joint_names) * 3, 1.0).reshape(T, -1, 3)
-    pose, go = _frames(configs, model, noise)
+    pose, go = _frames(postures, model, noise)
     v = poser.vertices(pose, go)
     transl = np.zeros((T, 3))
     transl[:, 0] = shift_amp * sway
@@ -493,7 +494,7 @@ def lie_down(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: 
     t = np.linspace(0.0, 1.0, T)
     poser = _Poser(model, shape)
     bed = anchor.half_depth > 0.7
-    seated = _fit_knee(poser, _seated_config(rng), rng.uniform(0.0, 0.04), anchor)
+    seated = _fit_knee(poser, _seated_posture(rng), rng.uniform(0.0, 0.04), anchor)
     end_lean = np.radians(rng.uniform(85, 90) if bed else rng.uniform(45, 60))
     start = rng.uniform(0.1, 0.25)
     end = rng.uniform(0.7, 0.9)
@@ -506,9 +507,9 @@ def lie_down(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: 
                         elbow=np.radians(rng.uniform(95, 110)), arm_down=np.radians(rng.uniform(25, 30)),
                         arm_twist=np.radians(rng.uniform(70, 85)))
     s = _ramp(t, start, end)
-    configs = [seated.blend(lying, w) for w in s]
+    postures = [seated.blend(lying, w) for w in s]
     noise = np.radians(noise_deg) * _noise(rng, T, fps, len(model.pose_joint_names) * 3, 1.0).reshape(T, -1, 3)
-    pose, go = _frames(configs, model, noise)
+    pose, go = _frames(postures, model, noise)
     v = poser.vertices(pose, go)
     support_mask = poser.mask("gluteus", "thigh_left", "thigh_right", "back", "head")
     transl = np.zeros((T, 3))

@@ -19,7 +19,7 @@ Depth is the z coordinate in the OpenCV camera frame (metres, float32), 0 where
 nothing was drawn. Rendering is pinhole: cameras from :func:`sample_camera`
 carry ``dist = 0`` (no distortion remap is implemented).
 
-pyrender traps (DESIGN.md section 9), all avoided here: the camera is always an
+pyrender 0.1.45 traps, all avoided here: the camera is always an
 explicit ``IntrinsicsCamera`` and the pyrender scene holds no lights (so no shadow
 pass), so pyrender never computes ``Scene.bounds`` / ``centroid`` (``np.infty`` in
 ``Mesh.bounds``); the SEG node map lists every node that must appear, occluders
@@ -52,6 +52,7 @@ from mcd.camera import (  # noqa: E402
     project_points,
     world_to_camera_points,
 )
+from mcd.geometry.mesh import face_normals  # noqa: E402
 from mcd.io.structures import CameraInfo, SceneMesh  # noqa: E402
 from synth.config import CameraConfig, RenderConfig  # noqa: E402
 from synth.scenes.recipes import OCCLUDER_SIZES  # noqa: E402
@@ -467,15 +468,14 @@ class _DynamicMesh:
 
     def _geometry(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v = vertices.astype(np.float32)
-        tri = v[self.faces]
-        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        fn = face_normals(v, self.faces, normalize=False).astype(np.float32)
         normals = _unit(self._v2f @ fn) if self.smooth else _unit(fn)
         rgb = linear_to_srgb(self._albedo * lambert_irradiance(normals, self.lights, self.ambient))
         if self.smooth:
             positions = v
         else:
             rgb = np.repeat(rgb, 3, axis=0)
-            positions = tri.reshape(-1, 3)
+            positions = v[self.faces].reshape(-1, 3)
         colors = np.concatenate([rgb, np.ones((len(rgb), 1), np.float32)], axis=1)
         return positions, colors.astype(np.float32)
 

@@ -16,16 +16,16 @@ from mcd.baselines import (
     BaselineScene,
     PosaConfig,
     ProxConfig,
-    ScenePoints,
     contact_term,
     fit_baseline,
-    penetration_term,
     posa_contact_sets,
     prox_contact_sets,
     run_posa,
     run_prox,
-    temporal_terms,
 )
+from mcd.energy.penetration import sdf_penetration_term
+from mcd.energy.temporal import temporal_terms
+from mcd.geometry.nearest import ScenePoints
 from mcd.body import load_body_model, transform_params
 from mcd.camera import project_points
 from mcd.contacts import make_contact_estimator
@@ -167,7 +167,7 @@ def test_each_term_contributes_to_the_gradient():
                          voxel_size=0.02)
     # Penetration: only the vertex inside pulls, along +z, by d(mean relu(-d)^2)/dz = -2 d / V.
     v = torch.tensor([[[0.0, 0.0, -0.03], [0.2, 0.0, 0.05]]], dtype=torch.float64, requires_grad=True)
-    penetration_term(v, sdf).sum().backward()
+    sdf_penetration_term(v, sdf).sum().backward()
     np.testing.assert_allclose(v.grad[0].numpy(), [[0, 0, -0.03], [0, 0, 0]], atol=1e-6)
 
     # Contact: rows 0 (close, facing the surface) active; 1 (normal along the scene's), 2 (beyond radius) not.

@@ -150,3 +150,52 @@ def test_transfer_vertex_labels_between_resolutions():
     assert (moved == low.part_labels.numpy()).mean() > 0.9
     with pytest.raises(ValueError, match="last dimension"):
         transfer_vertex_labels(np.zeros(5), full, low)
+
+
+def test_rest_geometry_shared_across_rows_matches_per_row():
+    """Rows that share a shape reuse one rest geometry: outputs and gradients equal a per-row forward."""
+    model = load_body_model("anny", "low").double()
+    try:
+        B = 7
+        gen = torch.Generator().manual_seed(2)
+        p = model.default_params(B)
+        p.pose.normal_(0, 0.3, generator=gen)
+        p.global_orient.normal_(0, 0.5, generator=gen)
+        base = torch.rand(3, model.shape_dim, generator=gen, dtype=torch.float64)
+        mixed = base[torch.tensor([0, 1, 0, 2, 1, 0, 0])]
+        w = torch.randn(B, model.num_vertices, 3, generator=gen, dtype=torch.float64)
+
+        def run(shape_of, leaf: torch.Tensor, rows=None):
+            """Vertices and the gradients (pose, shape leaf) of sum(w * vertices) over ``rows`` (None: batched)."""
+            leaf = leaf.detach().clone().requires_grad_(leaf.requires_grad)
+            pose = p.pose.clone().requires_grad_(True)
+            params = p.replace(pose=pose, shape=shape_of(leaf))
+            if rows is None:
+                v = model(params).vertices
+            else:
+                v = torch.cat([model(params.index([b])).vertices for b in rows])
+            (w * v).sum().backward()
+            return v.detach(), pose.grad, leaf.grad
+
+        cases = {
+            "one tensor expanded, shape gradient": (lambda s: s.expand(B, -1), base[:1].clone().requires_grad_(True)),
+            "equal values, no shape gradient": (lambda s: s, base[:1].repeat(B, 1)),
+            "mixed values, no shape gradient": (lambda s: s, mixed.clone()),
+            "equal values, a gradient per row": (lambda s: s, base[:1].repeat(B, 1).requires_grad_(True)),
+        }
+        for name, (shape_of, leaf) in cases.items():
+            got, ref = run(shape_of, leaf), run(shape_of, leaf, rows=range(B))
+            assert (got[2] is None) == (not leaf.requires_grad)
+            for g, r in zip(got, ref):
+                if r is not None:
+                    torch.testing.assert_close(g, r, rtol=0, atol=1e-12, msg=lambda m: f"{name}: {m}")
+        with torch.no_grad():
+            plain = model(p.replace(shape=mixed)).vertices
+            with model.fixed_shape(base[:1]):
+                held = model(p.replace(shape=base[:1].expand(B, -1))).vertices
+                other = model(p.replace(shape=mixed)).vertices  # other shapes: computed as usual
+        torch.testing.assert_close(held, model(p.replace(shape=base[:1].repeat(B, 1))).vertices, rtol=0, atol=1e-12)
+        torch.testing.assert_close(other, plain, rtol=0, atol=0)
+        assert model._held_rest is None  # the cache ends with the block
+    finally:
+        model.float()

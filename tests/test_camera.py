@@ -5,7 +5,6 @@ import pytest
 import torch
 
 from mcd import camera as cam
-from mcd.io.structures import CameraInfo
 
 K = np.array([[1050.0, 0.0, 955.3], [0.0, 1040.0, 538.7], [0.0, 0.0, 1.0]])
 # Realistic wide-angle lens (Kinect-like): barrel distortion with a little tangential.
@@ -41,8 +40,8 @@ def test_project_world_points_matches_opencv():
     T[:3, 3] = tvec
     pw = rng.uniform(-1, 1, size=(200, 3))
     ref, _ = cv2.projectPoints(pw, rvec, tvec, K, DIST)
-    c = cam.Camera(K, DIST, T, W, H)
-    np.testing.assert_allclose(c.project_world(pw), ref[:, 0], atol=1e-6)
+    ours = cam.project_points(cam.world_to_camera_points(pw, T), K, DIST)
+    np.testing.assert_allclose(ours, ref[:, 0], atol=1e-6)
 
 
 def test_undistort_matches_opencv_and_inverts_projection():
@@ -135,17 +134,6 @@ def test_intrinsics_from_fov_and_pyrender_intrinsics():
     np.testing.assert_allclose(Kh[0, 0], 320.0 / np.tan(np.radians(30)))
     pr = cam.opencv_to_pyrender_intrinsics(Kf)
     assert (pr.cx, pr.cy) == (320.0, 240.0) and pr.fx == Kf[0, 0]
-
-
-def test_camera_info_round_trip():
-    info = CameraInfo(K=K, dist=DIST, world_to_camera=np.eye(4), width=W, height=H)
-    c = cam.Camera.from_info(info)
-    back = c.to_info()
-    np.testing.assert_array_equal(back.K, K)
-    np.testing.assert_array_equal(back.dist, DIST)
-    assert (back.width, back.height) == (W, H)
-    with pytest.raises(ValueError, match="Camera.dist"):
-        cam.Camera(K, DIST[:4], np.eye(4), W, H)
 
 
 def test_pyrender_render_matches_opencv_projection():

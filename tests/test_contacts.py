@@ -26,16 +26,16 @@ from mcd.contacts import (
     temporal_mean,
 )
 from mcd.pipeline import ContactsConfig
-from synth.motion import BodyConfig, config_to_pose
+from synth.motion import Posture, posture_to_pose
 from validation.metrics import contact_precision_recall
 
 DOWN = np.array([0.0, 0.0, -1.0])
 #: Posture -> (body configuration, support plane height, body parts resting on it).
 POSTURES = {
-    "standing": (BodyConfig(), 0.0, ("sole_left", "sole_right")),
-    "seated": (BodyConfig(hip=np.radians(88), knee=np.radians(88), shoulder=np.radians(20), arm_down=np.radians(30),
+    "standing": (Posture(), 0.0, ("sole_left", "sole_right")),
+    "seated": (Posture(hip=np.radians(88), knee=np.radians(88), shoulder=np.radians(20), arm_down=np.radians(30),
                           elbow=np.radians(60)), 0.45, ("gluteus", "thigh_left", "thigh_right")),
-    "lying": (BodyConfig(hip=np.radians(5), knee=np.radians(10), ankle=np.radians(10), lean=np.radians(88),
+    "lying": (Posture(hip=np.radians(5), knee=np.radians(10), ankle=np.radians(10), lean=np.radians(88),
                          arm_down=np.radians(30), elbow=np.radians(10)), 0.5, None),
 }
 
@@ -50,7 +50,7 @@ def posed(body):
     """Per posture: (V, 3) world vertices resting on their support, (V,) ground-truth contacts."""
     out = {}
     for name, (cfg, height, parts) in POSTURES.items():
-        pose, go = config_to_pose(cfg, body)
+        pose, go = posture_to_pose(cfg, body)
         p = body.default_params(1)
         p.pose[0] = torch.as_tensor(pose, dtype=p.pose.dtype)
         p.global_orient[0] = torch.as_tensor(go, dtype=p.pose.dtype)

@@ -1,4 +1,4 @@
-"""synth.config and synth.generate: config errors, presets, determinism, resume, preview."""
+"""synth.config, synth.generate and ``mcd generate``: config errors, presets, determinism, resume, preview."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,16 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synth.config import (
-    FURNITURE,
-    ConfigError,
-    GeneratorConfig,
-    apply_overrides,
-    config_to_dict,
-    load_config,
-    preset,
-)
-from synth.generate import MOTION_SUPPORT, generate, main_generate, plan_sequences
+from mcd.config import ConfigError, config_from_dict, config_to_dict
+from synth.config import FURNITURE, GeneratorConfig, load_config, preset
+from synth.generate import MOTION_SUPPORT, generate, plan_sequences
+from validation.cli import main as mcd_main
 
 
 # ----------------------------------------------------------------------------- config
@@ -38,12 +32,15 @@ from synth.generate import MOTION_SUPPORT, generate, main_generate, plan_sequenc
     ({"mask": {"mode": "blurry"}}, "mask.mode"),
     ({"sequences": True}, "sequences"),
     ({"scene": 3}, "scene"),
+    ({"physics": {"mjcf": {"timestep": 0.5}}}, "physics.mjcf.timestep"),
+    ({"physics": {"settle": {"force_tol": 0.0}}}, "physics.settle.force_tol"),
+    ({"physics": {"n_spheres": 5}}, "physics.n_spheres"),
 ])
 def test_bad_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError) as err:
         load_config("quick", overrides)
     assert err.value.key == key
-    assert f"'{key}'" in str(err.value)
+    assert str(err.value).startswith(f"{key}: ")
 
 
 def test_config_files_yaml_and_json(tmp_path):
@@ -67,7 +64,7 @@ def test_config_files_yaml_and_json(tmp_path):
 
 def test_config_round_trips_through_its_dict():
     cfg = preset("standard")
-    again = apply_overrides(GeneratorConfig(), config_to_dict(cfg))
+    again = config_from_dict(GeneratorConfig, config_to_dict(cfg))
     assert again == cfg
     with pytest.raises(ConfigError, match="preset"):
         preset("huge")
@@ -99,7 +96,7 @@ def test_motion_without_fitting_furniture_is_a_config_error():
 def test_cli_reports_a_bad_config(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("occlusion: {fraction: [0.5, 0.2]}\n")
-    assert main_generate(["--preset", "quick", "--config", str(bad), "--out", str(tmp_path / "ds")]) == 2
+    assert mcd_main(["generate", "--preset", "quick", "--config", str(bad), "--out", str(tmp_path / "ds")]) == 2
     assert "occlusion.fraction" in capsys.readouterr().err
     assert not (tmp_path / "ds").exists()
 
@@ -175,11 +172,11 @@ def test_rejected_attempts_are_redrawn(monkeypatch):
     real = gen._simulate
     calls = []
 
-    def refuse_first(build, model, motion, rng):  # the physics refusing the first draw
+    def refuse_first(build, model, motion, physics, rng):  # the physics refusing the first draw
         calls.append(motion.meta)
         if len(calls) == 1:
             raise gen.SequenceRejected("physics: refused for the test")
-        return real(build, model, motion, rng)
+        return real(build, model, motion, physics, rng)
 
     monkeypatch.setattr(gen, "_simulate", refuse_first)
     seq = gen.generate_sequence(cfg, plan, gen._model(cfg))
@@ -204,11 +201,11 @@ def test_a_sequence_that_always_fails_is_recorded_and_the_run_goes_on(monkeypatc
     first = plan_sequences(cfg)[0].name
     real = gen._simulate
 
-    def refuse_first_sequence(build, model, motion, rng):
+    def refuse_first_sequence(build, model, motion, physics, rng):
         if calls.setdefault("n", 0) == 0:
             calls["n"] = 1
             raise gen.SequenceRejected("physics: refused for the test")
-        return real(build, model, motion, rng)
+        return real(build, model, motion, physics, rng)
 
     calls: dict = {}
     monkeypatch.setattr(gen, "_simulate", refuse_first_sequence)

@@ -210,16 +210,6 @@ def test_dbscan_matches_open3d_partition():
     assert len(pairs) == len(set(ours[ours >= 0])) == len(set(ref[ref >= 0]))
 
 
-def test_front_cluster_drops_outliers_and_far_cluster():
-    pts = _blobs(np.random.default_rng(4))
-    sel = g.select_front_cluster(pts, eps=0.03, min_points=10, min_cluster_size=50)
-    kept = np.flatnonzero(sel.kept)
-    assert kept.max() < 300 and len(kept) >= 290  # the near blob, minus a few tail points
-    assert sel.n_clusters >= 3 and abs(sel.distance - 2.0) < 0.05
-    none = g.select_front_cluster(pts[600:615], eps=0.03, min_points=10, min_cluster_size=50)
-    assert none.cluster == -1 and not none.kept.any()
-
-
 # ----------------------------------------------------------------------------- Procrustes
 def test_similarity_procrustes_recovers_transform():
     rng = np.random.default_rng(5)

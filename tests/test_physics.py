@@ -21,8 +21,9 @@ from synth.physics.certificate import SimulationError, body_contact_forces
 from synth.physics.proxies import (
     ProxyBuilder, body_mass_properties, farthest_point_sampling, proxy_signed_distance,
 )
-from synth.physics.settle import BodyHandle, SettleConfig, settle_frame
-from synth.physics.simulate import SimConfig, simulate_sequence
+from synth.physics.config import MjcfOptions, SettleConfig, SimConfig
+from synth.physics.settle import BodyHandle, settle_frame
+from synth.physics.simulate import simulate_sequence
 from synth.scenes import Beanbag, Room, SceneRecipe, Sofa, build_scene, default_recipe
 from synth.scenes.recipes import MATERIAL_RANGES
 
@@ -44,8 +45,8 @@ def sofa():
 @pytest.fixture(scope="module")
 def sit(full, sofa):
     motion = make_motion("sit_down", full, MotionAnchor.from_scene(sofa, "seat_0"), num_frames=4, seed=0, shape=ADULT)
-    config = SimConfig(support="seat_0")
-    return motion, config, simulate_sequence(sofa, full, motion, config, seed=0)
+    config = SimConfig()
+    return motion, config, simulate_sequence(sofa, full, motion, config, seed=0, support="seat_0")
 
 
 def _seated_pose(full, sofa):
@@ -222,7 +223,7 @@ def test_penetration_consistency(sit, sofa, full):
 @pytest.mark.slow
 def test_deterministic(sit, full, sofa):
     motion, config, gt = sit
-    again = simulate_sequence(sofa, full, motion, config, seed=0)
+    again = simulate_sequence(sofa, full, motion, config, seed=0, support="seat_0")
     for f in ("vertices", "joints", "scene_vertices", "body_contact", "scene_contact", "contact_forces"):
         np.testing.assert_array_equal(getattr(gt, f), getattr(again, f), err_msg=f)
     np.testing.assert_array_equal(gt.body.transl, again.body.transl)
@@ -256,7 +257,7 @@ def test_beanbag_sinks_more_than_the_sofa(full, sit):
 def test_bad_inputs_give_clear_errors(full, sofa):
     motion = _seated_pose(full, sofa)
     with pytest.raises(ValueError, match="support"):
-        simulate_sequence(sofa, full, motion, SimConfig(support="throne"))
+        simulate_sequence(sofa, full, motion, support="throne")
     # Anchor frame -y is forward: 6 m in front of the sofa is outside the room.
     far = dataclasses.replace(motion, transl=motion.transl + [0.0, -6.0, 0.0])
     with pytest.raises(ValueError, match="leaves the room"):
@@ -277,11 +278,13 @@ def test_bad_inputs_give_clear_errors(full, sofa):
     with pytest.raises(TypeError, match="Motion"):
         simulate_sequence(sofa, full, 3)
     with pytest.raises(ValueError, match="on_failure"):
-        SimConfig(on_failure="ignore")
-    with pytest.raises(ValueError, match="n_spheres"):
+        simulate_sequence(sofa, full, motion, on_failure="ignore")
+    with pytest.raises(ValueError, match="SimConfig.n_spheres"):
         SimConfig(n_spheres=0)
-    with pytest.raises(ValueError, match="max_steps"):
+    with pytest.raises(ValueError, match="SettleConfig.max_steps"):
         SettleConfig(min_steps=50, max_steps=10)
+    with pytest.raises(ValueError, match="MjcfOptions.contact_solref"):
+        MjcfOptions(timestep=0.005)
 
 
 @pytest.mark.slow
@@ -290,5 +293,5 @@ def test_no_equilibrium_within_budget_raises_or_is_recorded(full, sofa):
     tight = SettleConfig(min_steps=5, max_steps=10, first_max_steps=10)
     with pytest.raises(SimulationError, match="no equilibrium within"):
         simulate_sequence(sofa, full, motion, SimConfig(settle=tight, n_spheres=500))
-    gt = simulate_sequence(sofa, full, motion, SimConfig(settle=tight, n_spheres=500, on_failure="record"))
+    gt = simulate_sequence(sofa, full, motion, SimConfig(settle=tight, n_spheres=500), on_failure="record")
     assert not gt.certificates[0]["passed"] and not gt.sim_meta["all_certified"]

@@ -9,8 +9,9 @@ import pytest
 import trimesh
 
 from mcd.tolerances import EPS_AREA, SCENE_REST_MATCH
+from synth.physics.config import MjcfOptions
 from synth.physics.mjcf import (
-    BODY_CONAFFINITY, BODY_CONTYPE, MjcfOptions, compile_scene, flex_id, indentation_probe, scene_to_mjcf,
+    BODY_CONAFFINITY, BODY_CONTYPE, compile_scene, flex_id, indentation_probe, scene_to_mjcf,
     soft_max_speed, soft_surface_positions, warning_counts,
 )
 from synth.scenes import (

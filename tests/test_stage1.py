@@ -1,7 +1,7 @@
 """Stage 1 (mcd.stages.stage1), its priors, losses and config.
 
-Oracles: a synthetic camera view of posed Anny bodies (poses from ``synth.motion``'s body
-configurations, the full-resolution model's keypoints projected with OpenCV), SciPy's
+Oracles: a synthetic camera view of posed Anny bodies (poses from ``synth.motion``'s
+postures, the full-resolution model's keypoints projected with OpenCV), SciPy's
 optimiser for the batched L-BFGS, cv2.projectPoints for the reprojection term, mirror
 symmetry for the prior.
 """
@@ -20,25 +20,20 @@ from scipy.spatial.transform import Rotation
 
 from mcd.body import BodyParams, load_body_model
 from mcd.stages.config import AnnealStep, Stage1Config
-from mcd.stages.losses import geman_mcclure, geman_mcclure_unscaled, reprojection_term
-from mcd.stages.priors import (
-    GROUP_NAMES,
-    MODE_NAMES,
+from mcd.body.pose_prior import GROUP_NAMES, MODE_NAMES
+from mcd.energy.priors import (
     anatomical_components,
     hyperbend_term,
     joint_limit_term,
     neutral_pull_term,
-    pose_prior_for,
     shape_prior_term,
 )
-from mcd.stages.stage1 import (
-    FLAG_FLIP_TRIED,
-    FLAG_NO_KEYPOINTS,
-    _batched_lbfgs,
-    check_keypoints_2d,
-    fit_stage1,
-)
-from synth.motion import BodyConfig, config_to_pose
+from mcd.energy.reprojection import reprojection_term
+from mcd.energy.robust import geman_mcclure, geman_mcclure_unscaled
+from mcd.optim.lbfgs import batched_lbfgs
+from mcd.stages.keypoints import check_keypoints_2d
+from mcd.stages.stage1 import FLAG_FLIP_TRIED, FLAG_NO_KEYPOINTS, fit_stage1
+from synth.motion import Posture, posture_to_pose
 from validation.metrics import pa_pje
 
 WIDTH, HEIGHT = 640, 480
@@ -62,20 +57,20 @@ class SyntheticView:
     postures: list[str]
 
 
-def _posture_config(posture: str, rng: np.random.Generator) -> BodyConfig:
+def _posture_config(posture: str, rng: np.random.Generator) -> Posture:
     deg = np.radians
     u = rng.uniform
     if posture == "standing":
-        return BodyConfig(hip=deg(u(0, 25)), knee=deg(u(0, 30)), shoulder=deg(u(0, 60)),
+        return Posture(hip=deg(u(0, 25)), knee=deg(u(0, 30)), shoulder=deg(u(0, 60)),
                           arm_down=deg(u(0, 40)), elbow=deg(u(10, 90)))
     if posture == "seated":
-        return BodyConfig(hip=deg(u(80, 92)), knee=deg(u(70, 95)), trunk=deg(u(0, 10)), lean=deg(u(-5, 20)),
+        return Posture(hip=deg(u(80, 92)), knee=deg(u(70, 95)), trunk=deg(u(0, 10)), lean=deg(u(-5, 20)),
                           abduction=deg(u(3, 10)), shoulder=deg(u(15, 40)), arm_down=deg(u(25, 40)),
                           elbow=deg(u(40, 90)))
     if posture == "lying":
         # On a bed with the lower legs over its edge (as synth's lie_down), or stretched out.
         hanging = rng.random() < 0.5
-        return BodyConfig(hip=deg(u(0, 10)), knee=deg(u(75, 90) if hanging else u(0, 20)),
+        return Posture(hip=deg(u(0, 10)), knee=deg(u(75, 90) if hanging else u(0, 20)),
                           ankle=None if hanging else deg(u(0, 20)), lean=deg(u(85, 90)), neck=deg(u(5, 15)),
                           shoulder=deg(u(-5, 5)), arm_down=deg(u(25, 35)), elbow=deg(u(5, 20)))
     raise ValueError(posture)
@@ -103,7 +98,7 @@ def synthetic_view(postures, seed: int = 0, noise_px: float = 0.0, dropout: floa
     f = 0.5 * HEIGHT / np.tan(0.5 * np.radians(rng.uniform(50, 70)))
     K = np.array([[f, 0.0, (WIDTH - 1) / 2], [0.0, f, (HEIGHT - 1) / 2], [0.0, 0.0, 1.0]])
     dist = np.array([0.02, -0.01, 0.0, 0.0, 0.0])
-    poses, orients = zip(*(config_to_pose(_posture_config(p, rng), full) for p in postures))
+    poses, orients = zip(*(posture_to_pose(_posture_config(p, rng), full) for p in postures))
     params = full.default_params(T)
     params.shape[:] = torch.as_tensor(shape, dtype=params.shape.dtype)
     params.pose[:] = torch.as_tensor(np.stack(poses), dtype=params.pose.dtype)
@@ -192,7 +187,7 @@ def _mirror_pose(model, pose: torch.Tensor) -> torch.Tensor:
 
 
 def test_pose_prior_is_zero_at_its_modes(low):
-    prior = pose_prior_for(low)
+    prior = low.pose_prior()
     P = len(low.pose_joint_names)
     assert float(joint_limit_term(low.default_params(1).pose, prior)) == 0.0
     assert MODE_NAMES[:2] == ("standing", "seated") and GROUP_NAMES[0] == "body"
@@ -210,7 +205,7 @@ def test_pose_prior_is_zero_at_its_modes(low):
 
 
 def test_pose_prior_is_mirror_symmetric_and_limits_hyperextension(low):
-    prior = pose_prior_for(low)
+    prior = low.pose_prior()
     rng = torch.Generator().manual_seed(0)
     pose = torch.zeros(8, len(low.pose_joint_names), 3)
     pose[:, prior.pose_index] = 0.8 * torch.randn(8, len(prior.pose_index), 3, generator=rng)
@@ -258,7 +253,8 @@ def test_batched_lbfgs_matches_scipy_per_row():
         return (a[rows] - x[:, 0]) ** 2 + b[rows] * (x[:, 1] - x[:, 0] ** 2) ** 2
 
     x0 = torch.as_tensor(rng.uniform(-1.5, 1.5, (6, 2)))
-    x, f, _ = _batched_lbfgs(energy, x0, iterations=200, history=10)
+    fit = batched_lbfgs(energy, x0, iterations=200, history=10)
+    x, f = fit.x, fit.energy
     for i in range(6):
         ref = minimize(lambda z: (a[i].item() - z[0]) ** 2 + b[i].item() * (z[1] - z[0] ** 2) ** 2, x0[i].numpy(),
                        method="L-BFGS-B", tol=1e-14)
@@ -382,7 +378,7 @@ def test_smplx_prior_and_fit(tmp_path):
     from tests.smplx_fixture import write_fake_smplx
 
     model = load_body_model("smplx", model_path=write_fake_smplx(tmp_path))
-    prior = pose_prior_for(model)
+    prior = model.pose_prior()
     P = len(model.pose_joint_names)
     for m in range(len(MODE_NAMES)):
         mode = prior.mode_pose(m, P)[None]
@@ -400,19 +396,3 @@ def test_smplx_prior_and_fit(tmp_path):
     res = fit_stage1(kp, K, None, (WIDTH, HEIGHT), model, dataclasses.replace(FAST, optimize_shape=False))
     assert np.all(res.reprojection_px < 1.0)
     torch.testing.assert_close(res.params.transl, truth.transl, atol=0.05, rtol=0)
-
-
-def test_fixed_shape_cache_changes_nothing(low):
-    """The rest-geometry cache used while a shared shape is held gives the model's own output."""
-    from mcd.stages.stage1 import _fixed_shape
-
-    p = synthetic_view(["seated", "lying"], seed=9).params.to(torch.float32)
-    with torch.no_grad():
-        plain = low(p)
-        with _fixed_shape(low, p.shape[:1]):
-            cached = low(p)
-            other = low(p.replace(shape=torch.full_like(p.shape, 0.3)))  # a different shape: not cached
-        expected_other = low(p.replace(shape=torch.full_like(p.shape, 0.3)))
-    torch.testing.assert_close(cached.vertices, plain.vertices, rtol=0, atol=1e-6)
-    torch.testing.assert_close(other.vertices, expected_other.vertices, rtol=0, atol=0)
-    assert "get_rest_model" not in vars(low.anny)  # the model is left as it was

@@ -31,13 +31,11 @@ from mcd.stages.raycast_contacts import (
     world_to_camera_scene,
 )
 from mcd.stages.stage1 import Stage1Result
-from mcd.stages.stage2 import (
-    Stage2Config,
-    _rescaled_start,
-    run_stage2,
-    sequence_depth_ratio,
-    temporal_outliers,
-)
+from mcd.stages.stage2 import run_stage2
+from mcd.stages.stage2_start import rescaled_start, sequence_depth_ratio, temporal_outliers
+from mcd.stages.stage2_config import Stage2Config
+from mcd.energy.weights import EnergyWeights
+from mcd.config import config_from_dict
 
 # ----------------------------------------------------------------------------- scene helpers
 
@@ -430,8 +428,9 @@ def test_fallback_frames_are_flagged_and_finite(seated: SeatedScene):
     res = run_stage2(params, np.repeat(s.keypoints[:1], T, 0), masks, probs, s.scene_cam, s.K, None, s.model, cfg)
     assert res.flags == ["ok", "no_mask", "no_contacts", "no_visible_contacts", "no_hits"]
     np.testing.assert_array_equal(res.fallback, [False, True, True, True, True])
-    assert res.frame_flags()[:2] == [[], ["stage2_fallback", "stage2_no_mask"]]
-    assert res.frame_losses()[0]["stage2_hits"] > 0 and res.frame_losses()[1]["stage2_hits"] == 0
+    reports = res.frame_reports()
+    assert [r.flags for r in reports[:2]] == [[], ["stage2_fallback:no_mask"]]
+    assert set(reports[0].losses) == {f"stage2_{k}" for k in res.losses}
     for name in ("obs", "un"):
         np.testing.assert_array_equal(res.losses[name][1:], 0.0)
     for field in ("shape", "pose", "global_orient", "transl"):
@@ -455,9 +454,9 @@ def test_all_frames_falling_back_keeps_stage1(seated: SeatedScene):
     # The results say so with the format's flag; a sequence with a placed frame does not carry it.
     T = s.stage1.batch_size
     s1 = Stage1Result(params=s.stage1, loss=np.zeros(T), reprojection_px=np.zeros(T), flags=[()] * T)
-    assert all(FLAG_FALLBACK_STAGE1 in f for f in _stage2_output(s1, res, s.probs).flags)
+    assert all(FLAG_FALLBACK_STAGE1 in r.flags for r in _stage2_output(s1, res, s.probs).reports)
     placed = run_stage2(s.stage1, s.keypoints, s.masks, s.probs, s.scene_cam, s.K, None, s.model, cfg)
-    assert not any(FLAG_FALLBACK_STAGE1 in f for f in _stage2_output(s1, placed, s.probs).flags)
+    assert not any(FLAG_FALLBACK_STAGE1 in r.flags for r in _stage2_output(s1, placed, s.probs).reports)
 
 
 def test_run_stage2_input_errors(seated: SeatedScene):
@@ -474,8 +473,10 @@ def test_run_stage2_input_errors(seated: SeatedScene):
     bad[0, 3, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         run_stage2(s.stage1, bad, s.masks, s.probs, s.scene_cam, s.K, None, s.model)
-    with pytest.raises(ValueError, match="Stage2Config.obs_weight"):
-        Stage2Config(obs_weight=-1.0)
+    with pytest.raises(ValueError, match="EnergyWeights.obs_weight"):
+        EnergyWeights(obs_weight=-1.0)
+    with pytest.raises(ValueError, match="stage2.energy.obs_weight"):
+        config_from_dict(Stage2Config, {"energy": {"obs_weight": -1.0}}, "stage2")
 
 
 def test_stage2_config_round_trip():
@@ -500,7 +501,7 @@ def test_temporal_orientation_term_ignores_rotation_vector_wrapping(seated: Seat
     res = run_stage2(turned, *two, s.scene_cam, s.K, None, s.model, cfg)
     R = roma.rotvec_to_rotmat(torch.stack([w, turned.global_orient[1]]))
     angle = float(roma.rotmat_geodesic_distance(R[0], R[1]))
-    expected = cfg.temporal_orient_weight * 2 * (1 - np.cos(angle))
+    expected = cfg.energy.temporal_orient_weight * 2 * (1 - np.cos(angle))
     assert res.losses["temporal_orient"][1] == pytest.approx(expected, rel=1e-3)
 
 
@@ -550,7 +551,7 @@ def test_rescaled_start_scales_the_bodies_about_the_camera_centre(low_body):
     with torch.no_grad():
         v0 = low_body(p).vertices.double()
     for ratio in (1.0, 1.15, 0.9):
-        out = _rescaled_start(low_body, p, ratio, cfg)
+        out = rescaled_start(low_body, p, ratio, cfg)
         with torch.no_grad():
             v1 = low_body(out).vertices.double()
         assert torch.equal(out.pose, p.pose) and torch.equal(out.global_orient, p.global_orient)
@@ -560,7 +561,7 @@ def test_rescaled_start_scales_the_bodies_about_the_camera_centre(low_body):
         err = (v1 - ratio * v0).norm(dim=-1).mean()
         assert float(err) < 0.015, (ratio, float(err))
     # No phenotype makes the body twice as large: hits asking for it are not contacts.
-    assert _rescaled_start(low_body, p, 2.0, cfg) is None
+    assert rescaled_start(low_body, p, 2.0, cfg) is None
 
 
 def test_temporal_outliers_flag_an_isolated_jump_only():

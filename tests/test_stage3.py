@@ -16,13 +16,18 @@ from mcd.io.structures import SceneMesh
 from mcd.stages.controls import movable_area, nearest_vertices, select_controls, supported_vertices
 from mcd.stages.deformable import LabelSegmenter, deformable_mask
 from mcd.stages.raycast_contacts import FrameHits
-from mcd.stages.stage2 import Stage2Config, Stage2Result, Stage2Timings
-from mcd.stages.stage3 import TERMS, Stage3Config, Stage3Problem, run_stage3
+from mcd.stages.stage2_result import Stage2Result, Stage2Timings
+from mcd.stages.stage2_config import Stage2Config
+from mcd.stages.stage3 import Stage3Problem, run_stage3
+from mcd.stages.stage3_result import TERMS
+from mcd.stages.stage3_config import Stage3Config
 
 # Camera looking along world +y from 2.5 m in front of the body; world z up.
 R_CW = Rotation.from_rotvec([np.pi / 2, 0.0, 0.0]).as_matrix()
 T_CW = -R_CW @ np.array([0.0, -2.5, 0.0])
 K = np.array([[1000.0, 0.0, 319.5], [0.0, 1000.0, 239.5], [0.0, 0.0, 1.0]])
+#: The paper's control tests: opposed normals (cosine below -0.8), no margin, targets on the body vertices.
+PAPER = {"normal_dot_max": -0.8, "collision_margin": 0.0, "target_offset": 0.0, "target": "body_vertex"}
 
 
 @pytest.fixture(scope="module")
@@ -156,7 +161,7 @@ def test_control_selection_on_a_blob_pushed_into_a_slab():
     sn = vertex_normals(v, f)
     movable = movable_area(b, PointIndex(v), f, np.ones(len(v), bool), k=3).mask
     near = nearest_vertices(b, PointIndex(v), 0.1)
-    sel = select_controls(b, bn, contact, v, sn, movable, near)
+    sel = select_controls(b, bn, contact, v, sn, movable, near, **PAPER)
 
     # Oracle: every penetrating vertex is a contact and faces down (cap angle acos(0.85) < acos(0.8)).
     penetrating = b[:, 2] < 0.0
@@ -170,10 +175,11 @@ def test_control_selection_on_a_blob_pushed_into_a_slab():
         chose = pen_ids[d.argmin(1) == c]
         assert bid == chose[np.argmin(np.linalg.norm(b[chose] - v[c], axis=1))]
         np.testing.assert_array_equal(target, b[bid])
-    offset = select_controls(b, bn, contact, v, sn, movable, near, target_offset=0.002)
+    offset = select_controls(b, bn, contact, v, sn, movable, near, **{**PAPER, "target_offset": 0.002})
     np.testing.assert_allclose(offset.targets, sel.targets + 0.002 * bn[sel.body_ids])
     # "normal": each control moves along its own normal (straight down here) to its body vertex's depth.
-    along = select_controls(b, bn, contact, v, sn, movable, near, target_offset=0.002, target="normal")
+    along = select_controls(b, bn, contact, v, sn, movable, near,
+                            **{**PAPER, "target_offset": 0.002, "target": "normal"})
     np.testing.assert_array_equal(along.scene_ids, sel.scene_ids)
     n_c = sn[sel.scene_ids]
     depth = np.einsum("ij,ij->i", b[sel.body_ids] - v[sel.scene_ids], n_c) - 0.002
@@ -181,15 +187,15 @@ def test_control_selection_on_a_blob_pushed_into_a_slab():
     np.testing.assert_allclose(np.cross(along.targets - v[sel.scene_ids], n_c), 0.0, atol=1e-12)
 
     # Test by test: no contact, not colliding (lifted above), rigid slab -> no controls.
-    assert select_controls(b, bn, np.zeros(len(b), bool), v, sn, movable, near).n_controls == 0
+    assert select_controls(b, bn, np.zeros(len(b), bool), v, sn, movable, near, **PAPER).n_controls == 0
     lifted = b + [0.0, 0.0, 0.02]
-    assert select_controls(lifted, bn, contact, v, sn, movable, nearest_vertices(lifted, PointIndex(v), 0.1)
-                           ).n_controls == 0
-    assert select_controls(b, bn, contact, v, sn, np.zeros(len(v), bool), near).n_controls == 0
+    assert select_controls(lifted, bn, contact, v, sn, movable, nearest_vertices(lifted, PointIndex(v), 0.1),
+                           **PAPER).n_controls == 0
+    assert select_controls(b, bn, contact, v, sn, np.zeros(len(v), bool), near, **PAPER).n_controls == 0
     # Normals not opposed: a vertex facing sideways is rejected even when it collides.
     side = bn.copy()
     side[:, 2] = 0.0
-    assert select_controls(b, side, contact, v, sn, movable, near).n_controls == 0
+    assert select_controls(b, side, contact, v, sn, movable, near, **PAPER).n_controls == 0
 
 
 # ----------------------------------------------------------------------------- energy
@@ -216,11 +222,10 @@ def test_every_term_is_in_the_optimised_loss(body):
     keypoints = keypoints + torch.tensor([4.0, -3.0, 0.0])  # reprojection off its optimum
     hits = _hits(body, params, probs, scene, offset=[0.0, 0.0, 0.01])
     weights = {
-        "reprojection": ("s2", ["reprojection_weight"]), "obs": ("s2", ["obs_weight"]),
-        "un": ("s2", ["un_weight"]), "pen": ("s3", ["pen_weight"]),
-        "temporal_transl": ("s2", ["temporal_transl_weight"]),
-        "temporal_orient": ("s2", ["temporal_orient_weight"]), "temporal_pose": ("s2", ["temporal_pose_weight"]),
-        "prior": ("s2", ["joint_limit_weight", "pose_prior_weight", "shape_prior_weight"]),
+        "reprojection": ["reprojection_weight"], "obs": ["obs_weight"], "un": ["un_weight"], "pen": ["pen_weight"],
+        "temporal_transl": ["temporal_transl_weight"], "temporal_orient": ["temporal_orient_weight"],
+        "temporal_pose": ["temporal_pose_weight"],
+        "prior": ["joint_limit_weight", "pose_prior_weight", "shape_prior_weight"],
     }
     assert set(weights) == set(TERMS[:-1])
 
@@ -228,19 +233,22 @@ def test_every_term_is_in_the_optimised_loss(body):
         pb = Stage3Problem(params, keypoints, probs, scene, K, None, body, cfg3, cfg2, hits)
         var = pb.variables()
         pb.update_scene(var)
-        total = pb.backward(var)
-        with torch.no_grad():
-            terms = pb.terms(var)
-        assert total == pytest.approx(float(terms["total"].sum()), rel=1e-5)
-        return torch.cat([g.flatten() for g in var.grads()]), terms
+        terms = pb.terms(var)
+        # What the optimiser steps on: the per-frame terms of each chunk plus the temporal ones.
+        chunk = sum(x.sum() for x in pb.chunk_terms(var, 0, pb.T).values())
+        loss = chunk + sum(x.sum() for x in pb.temporal_terms(var).values())
+        assert float(loss) == pytest.approx(float(terms["total"].sum()), rel=1e-5)
+        loss.backward()
+        return torch.cat([g.flatten() for g in var.grads()]), {k: v.detach() for k, v in terms.items()}
 
     cfg3, cfg2 = Stage3Config(), Stage2Config()
     full, terms = gradient(cfg3, cfg2)
-    for name, (which, fields) in weights.items():
+    for name, fields in weights.items():
         assert float(terms[name].sum()) > 0, name
         zero = {f: 0.0 for f in fields}
-        g, _ = gradient(dataclasses.replace(cfg3, **zero) if which == "s3" else cfg3,
-                        dataclasses.replace(cfg2, **zero) if which == "s2" else cfg2)
+        cfg3_zero = (dataclasses.replace(cfg3, **zero) if name == "pen"
+                     else dataclasses.replace(cfg3, energy=dataclasses.replace(cfg3.energy, **zero)))
+        g, _ = gradient(cfg3_zero, cfg2)
         assert (g - full).norm() > 1e-6 * full.norm(), f"{name} does not change the gradient"
 
 

@@ -18,12 +18,12 @@
     DIR/metrics.json           the mcd evaluate report
     DIR/run.json               resolved generator and fit configs, seed, methods, package versions, failures
     DIR/report.md + *.png      the report (validation.report)
+    DIR/view.rrd               Rerun recording of the figures' sequence (mcd view, docs/viewing.md)
 
 A rerun in the same folder reuses complete results only when the method's fit config is the same.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import dataclass
@@ -33,9 +33,10 @@ from mcd.config import config_from_dict, config_to_dict, load_config_file
 from mcd.io import package_versions
 from mcd.io._files import write_json
 from mcd.pipeline import METHODS, FitConfig
-from validation.evaluate import evaluate, format_table
+from validation.evaluate import evaluate
 from validation.fit import fit_dataset, iter_sequence_dirs, load_sequence
-from validation.report import load_method_results, write_report
+from validation.report import choose_frame, load_method_results, write_report
+from validation.view import write_recording
 
 CONFIG_SECTIONS = ("generator", "fit")
 
@@ -98,14 +99,13 @@ def generate_data(preset: str, overrides: dict, out: Path, seed: int | None = No
                   progress: bool = True) -> tuple[Path, dict]:
     """Generate (or resume) ``preset`` with ``overrides`` (and ``seed``) into ``out``; return (out, resolved
     config dict)."""
-    from synth.config import config_to_dict as gen_to_dict
     from synth.config import load_config
     from synth.generate import generate
 
     cfg = load_config(preset, overrides or None, seed=seed)
     report = generate(cfg, out, progress=progress)
     log(f"data: {len(report.written)} sequence(s) generated, {len(report.skipped)} reused in {out}")
-    return out, gen_to_dict(cfg)
+    return out, config_to_dict(cfg)
 
 
 def fit_methods(data: Path, methods: list[str], results_root: Path, cfg: FitConfig,
@@ -157,36 +157,16 @@ def run_bench(out: str | Path, preset: str | None = "quick", config: str | Path 
     log("writing the report")
     sequences = [load_sequence(d) for d in iter_sequence_dirs(data_dir)]
     results = load_method_results(roots, sequences)
+    with_gt = [s for s in sequences if s.gt is not None]
+    view_path = None
+    if with_gt:
+        seq = with_gt[choose_frame(with_gt).sequence]  # the sequence of the report's figures
+        log(f"writing the 3D view of {seq.name}")
+        view_path = write_recording([seq], {seq.name: {m: r[seq.name] for m, r in results.items() if seq.name in r}},
+                                    out / "view.rrd").path
     files = write_report(out, metrics, sequences, results,
                          {"preset": run_info["preset"], "seed": run_info["seed"], "data": run_info["data"],
-                          "run_file": run_path.name, "failures": failures})
+                          "run_file": run_path.name, "failures": failures,
+                          "view_file": view_path.name if view_path else None})
     return BenchRun(metrics=metrics, metrics_path=metrics_path, report_path=files.markdown, run_path=run_path,
                     failures=failures)
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="generate data, run the methods, evaluate and write the report",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="quick", help="generator preset (quick, standard); ignored with --data")
-    p.add_argument("--config", type=Path, help="YAML/JSON with optional 'generator' and 'fit' sections")
-    p.add_argument("--seed", type=int, help="seed of the generator and the methods")
-    p.add_argument("--data", type=Path, help="use this dataset instead of generating one")
-    p.add_argument("--methods", nargs="+", help=f"methods to run (default: all registered: {', '.join(METHODS)})")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    p.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        result = run_bench(args.out, args.preset, args.config, args.seed, args.data, args.methods,
-                           progress=not args.no_progress)
-    except ValueError as exc:
-        print(f"mcd bench: {exc}", file=sys.stderr)
-        return 2
-    print(format_table(result.metrics))
-    print(f"[mcd bench] report: {result.report_path}; metrics: {result.metrics_path}")
-    if result.failures:
-        print(f"[mcd bench] {len(result.failures)} method/sequence run(s) failed, see {result.run_path}")
-        return 1
-    return 0

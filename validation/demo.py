@@ -1,8 +1,12 @@
 """``mcd demo``: generate a small sofa sequence, run every method, print the table, write the report."""
 from __future__ import annotations
 
-import argparse
+from dataclasses import dataclass
 from pathlib import Path
+
+from mcd.io._files import write_json
+from validation.bench import BenchRun, run_bench
+from validation.demo_body import DemoBodyFiles, pose_and_write
 
 #: One short sit-down-and-shift on the soft sofa: small enough for a fresh machine in minutes.
 DEMO_CONFIG = {
@@ -15,24 +19,18 @@ DEMO_CONFIG = {
 }
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="generate a small sequence, run all methods, write a report with figures")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=run)
+@dataclass(frozen=True)
+class DemoRun:
+    """What :func:`run_demo` wrote: the benchmark of :data:`DEMO_CONFIG` and the posed body's files."""
+
+    bench: BenchRun
+    body: DemoBodyFiles
 
 
-def run(args: argparse.Namespace) -> int:
-    from mcd.io._files import write_json
-    from validation.bench import run_bench
-    from validation.demo_body import pose_and_write
-    from validation.evaluate import format_table
-
-    args.out.mkdir(parents=True, exist_ok=True)
-    body = pose_and_write(args.out / "body")
-    config = write_json(args.out / "demo_config.json", DEMO_CONFIG)
-    bench = run_bench(args.out, preset="quick", config=config, seed=args.seed)
-    print(format_table(bench.metrics))
-    print(f"[mcd demo] report: {bench.report_path.resolve()}")
-    print(f"[mcd demo] body mesh and picture: {body.ply}, {body.png}")
-    return 1 if bench.failures else 0
+def run_demo(out: str | Path, seed: int = 0) -> DemoRun:
+    """Write the posed demo body and the quick benchmark of :data:`DEMO_CONFIG` under ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    body = pose_and_write(out / "body")
+    config = write_json(out / "demo_config.json", DEMO_CONFIG)
+    return DemoRun(bench=run_bench(out, preset="quick", config=config, seed=seed), body=body)

@@ -8,8 +8,6 @@ reported, and ``needs_ground_truth`` lists what could not be scored.
 """
 from __future__ import annotations
 
-import argparse
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -258,22 +256,3 @@ def format_table(report: dict) -> str:
     if "needs_ground_truth" in report:
         lines.append("no ground truth: " + ", ".join(report["needs_ground_truth"]) + " need it")
     return "\n".join(lines)
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="score results against ground truth")
-    p.add_argument("data", type=Path, help="dataset folder, sequence folder or PROX-style recording")
-    p.add_argument("results", type=Path, nargs="+", help="results folders written by mcd fit")
-    p.add_argument("--json", type=Path, help="write the report as JSON here")
-    p.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    from mcd.io._files import write_json
-
-    report = evaluate(args.data, args.results)
-    print(format_table(report))
-    if args.json:
-        write_json(args.json, report)
-        print(f"[mcd evaluate] wrote {args.json}")
-    return 0

@@ -1,17 +1,16 @@
 """``mcd fit``: run a method on a dataset, a sequence folder or a PROX-style recording."""
 from __future__ import annotations
 
-import argparse
 import sys
 import traceback
 from pathlib import Path
 
 from tqdm import tqdm
 
-from mcd.config import config_from_dict, config_to_dict, load_config_file
+from mcd.config import config_to_dict
 from mcd.io import Sequence, package_versions, results_complete, write_results
 from mcd.io._files import read_json, write_json
-from mcd.pipeline import METHODS, FitConfig, fit_sequence
+from mcd.pipeline import FitConfig, fit_sequence
 
 
 def iter_sequence_dirs(data: Path) -> list[Path]:
@@ -64,32 +63,3 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
             print(f"[mcd fit] {seq_dir.name}: FAILED ({type(exc).__name__}: {exc})", file=sys.stderr)
     write_json(out / "failures.json", failures)
     return failures
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("fit", help="run a method on a dataset or a PROX-style recording")
-    p.add_argument("data", type=Path, help="dataset folder, sequence folder or PROX-style recording folder")
-    p.add_argument("--method", required=True, choices=sorted(METHODS))
-    p.add_argument("--out", type=Path, required=True, help="results folder")
-    p.add_argument("--config", type=Path, help="YAML/JSON overrides of the FitConfig")
-    p.add_argument("--seed", type=int, help="overrides config.seed")
-    p.set_defaults(func=run)
-
-
-def build_config(config_file: Path | None, seed: int | None) -> FitConfig:
-    data = load_config_file(config_file) if config_file else {}
-    if seed is not None:
-        data["seed"] = seed
-    return config_from_dict(FitConfig, data)
-
-
-def run(args: argparse.Namespace) -> int:
-    cfg = build_config(args.config, args.seed)
-    try:
-        failures = fit_dataset(args.data, args.method, args.out, cfg)
-    except ValueError as exc:
-        print(f"[mcd fit] {exc}", file=sys.stderr)
-        return 2
-    print(f"[mcd fit] results in {args.out}" + (f"; {len(failures)} sequence(s) failed, see "
-                                                  f"{args.out / 'failures.json'}" if failures else ""))
-    return 1 if failures else 0

@@ -1,4 +1,5 @@
-"""Evaluation metrics of the paper (section 4) and the ground-truth-only extras (DESIGN.md section 7).
+"""Evaluation metrics of the paper (section 4) and the extras only synthetic ground truth allows
+(scene deformation error, contact precision and recall, scene-hit error).
 
 Inputs in metres (NumPy or torch; torch is detached), outputs in millimetres.
 Shapes: T frames, J joints, V body vertices, N scene vertices, F faces.

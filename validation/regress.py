@@ -23,7 +23,6 @@ Timings are printed, not checked (shared CI machines vary too much).
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import math
@@ -38,7 +37,7 @@ from mcd.io import package_versions
 from mcd.io._files import read_json, write_json
 from mcd.pipeline import METHODS, FitConfig
 from mcd.tolerances import REGRESS_ABS_TOL_MM, REGRESS_ABS_TOL_PCT, REGRESS_ABS_TOL_RATE, REGRESS_REL_TOL
-from validation.evaluate import evaluate, format_table
+from validation.evaluate import evaluate
 
 DEFAULT_BASELINE = Path(__file__).resolve().parent / "baselines" / "quick.json"
 BASELINE_KIND = "mcd-regress-baseline"
@@ -233,12 +232,11 @@ def default_cache_dir() -> Path:
 
 def cached_dataset(preset: str, seed: int, cache_dir: Path, progress: bool = True) -> tuple[Path, dict]:
     """Generate ``preset`` once into a cache folder named by its config's hash; return (folder, config)."""
-    from synth.config import config_to_dict as gen_to_dict
     from synth.config import load_config
     from synth.generate import generate
 
     cfg = load_config(preset, seed=seed)
-    cfg_dict = gen_to_dict(cfg)
+    cfg_dict = config_to_dict(cfg)
     digest = hashlib.sha1(json.dumps(cfg_dict, sort_keys=True).encode()).hexdigest()[:10]
     out = Path(cache_dir) / f"{preset}-{digest}"
     generate(cfg, out, progress=progress)
@@ -308,43 +306,3 @@ def run_regress(baseline_path: str | Path = DEFAULT_BASELINE, update: bool = Fal
         return RegressOutcome(report, None, baseline_path, failures, 1 if failures else 0)
     comparison = compare(report, baseline)
     return RegressOutcome(report, comparison, baseline_path, failures, 0 if comparison.passed else 1)
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("regress", help="accuracy regression against validation/baselines/quick.json",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--update", action="store_true", help="rewrite the baseline file from this run")
-    p.add_argument("--baseline", type=Path, default=DEFAULT_BASELINE, help="baseline file (default: %(default)s)")
-    p.add_argument("--data", type=Path, help="dataset folder instead of the cached quick preset")
-    p.add_argument("--methods", nargs="+", help="methods to fit (default: all registered)")
-    p.add_argument("--config", type=Path, help="YAML/JSON FitConfig overrides")
-    p.add_argument("--cache", type=Path, help="cache folder of the generated data (default: $MCD_CACHE_DIR or "
-                                              "~/.cache/mocapdeform, + /regress)")
-    p.add_argument("--out", type=Path, help="keep the fitted results in this (new) folder")
-    p.add_argument("--rel-tol", type=float, default=REGRESS_REL_TOL, help="relative tolerance written by --update")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    p.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        outcome = run_regress(args.baseline, args.update, args.data, args.methods, args.config, args.cache,
-                              args.out, args.rel_tol, progress=not args.no_progress)
-    except (ValueError, FileNotFoundError) as exc:
-        hint = "" if args.update or Path(args.baseline).is_file() else " (no baseline yet: run mcd regress --update)"
-        print(f"mcd regress: {exc}{hint}", file=sys.stderr)
-        return 2
-    print(format_table(outcome.report))
-    if outcome.comparison is None:
-        print(f"[mcd regress] baseline rewritten: {outcome.baseline_path} (commit it on purpose)")
-        return outcome.status
-    cmp = outcome.comparison
-    if cmp.passed:
-        print(format_diff(cmp))
-        better = [c for c in cmp.checks if c.status in ("better", "new")]
-        print(f"[mcd regress] PASS: {len(cmp.checks)} checks against {outcome.baseline_path}"
-              + (f"; {len(better)} better or new (consider --update)" if better else ""))
-    else:
-        print(f"[mcd regress] FAIL: {len(cmp.failures)} metric(s) worse than allowed by {outcome.baseline_path}:")
-        print(format_diff(cmp, only=("worse", "missing")))
-    return outcome.status

@@ -1,6 +1,6 @@
 """Benchmark report: the paper's table layout in Markdown plus figures (PNG next to the report).
 
-Figures (DESIGN.md section 7, issue 8 section 2), all on one frame (the one with the largest
+Figures, all on one frame (the one with the largest
 ground-truth scene deformation) except the curves:
 
 * ``overlay.png``: the input RGB with each method's projected body mesh and BODY_25 keypoints
@@ -33,6 +33,7 @@ from matplotlib.figure import Figure
 
 from mcd.body import load_body_model
 from mcd.camera import project_points
+from mcd.geometry.mesh import face_normals
 from mcd.io import MethodResult, Sequence, read_results
 from mcd.io._files import atomic_write_bytes
 from mcd.tolerances import MIN_PROJECT_DEPTH
@@ -226,8 +227,7 @@ def paint_mesh(image: np.ndarray, vertices_cam: np.ndarray, faces: np.ndarray, K
     colors = np.broadcast_to(np.asarray(face_rgb, np.float64), (len(f), 3))
     tri = v[f]
     centre = tri.mean(1)
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    normal = face_normals(v, f)
     facing = -(normal * centre).sum(1) / np.maximum(np.linalg.norm(centre, axis=1), 1e-12)
     keep = (facing > 0) & (tri[..., 2] > MIN_PROJECT_DEPTH).all(1)
     uv = np.asarray(project_points(v, K, dist), np.float64)
@@ -523,6 +523,9 @@ def markdown_report(metrics: dict, figures: dict[str, Path], run_info: dict | No
         if frame is not None:
             lines += [f"Per-frame figures show sequence `{sequences[frame.sequence].name}`, frame {frame.frame} "
                       f"({frame.reason}).", ""]
+        if info.get("view_file"):
+            lines += [f"3D view of this sequence over time, every method toggleable: [`{info['view_file']}`]"
+                      f"({info['view_file']}); open it with `rerun {info['view_file']}` (docs/viewing.md).", ""]
         for name in FIGURES:
             if name in figures:
                 rel = Path(figures[name]).relative_to(base).as_posix()
@@ -537,7 +540,8 @@ def write_report(out_dir: str | Path, metrics: dict, sequences: list[Sequence],
     metrics: the :func:`validation.evaluate.evaluate` report. sequences: the evaluated sequences
     (with frames and, for the GT figures, ground truth). results: {method: {sequence: MethodResult}}
     (:func:`load_method_results`). run_info: optional facts for the header ("preset", "seed", "data",
-    "run_file" (relative path of the resolved config), "failures" [{method, sequence, error}]).
+    "run_file" (relative path of the resolved config), "failures" [{method, sequence, error}], "view_file"
+    (relative path of the Rerun recording of the figures' sequence)).
     """
     if not isinstance(metrics, dict) or "methods" not in metrics:
         raise ValueError(f"metrics: expected the evaluate report {{'methods': ...}}, got {type(metrics).__name__}")

@@ -35,7 +35,6 @@ recorded as failures and stored as null).
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import io
@@ -58,7 +57,7 @@ from mcd.body import BodyParams
 from mcd.config import config_to_dict, merge_config
 from mcd.io import FrameInputs, LazyFrames, Sequence, package_versions, write_results
 from mcd.io._files import atomic_write_bytes, write_json
-from mcd.pipeline import METHODS, FitConfig, fit_sequence
+from mcd.pipeline import FitConfig, fit_sequence
 from validation.bench import generate_data, load_bench_config, resolve_methods
 from validation.evaluate import METRIC_KEYS, evaluate
 from validation.fit import iter_sequence_dirs, load_sequence
@@ -416,42 +415,3 @@ def plot_stress(content: dict, path: str | Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     return atomic_write_bytes(Path(path), buf.getvalue())
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("stress", help="accuracy of every method against one difficulty level",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--axis", required=True, choices=sorted(AXES))
-    p.add_argument("--levels", type=float, nargs="+",
-                   help="levels (default per axis: " + "; ".join(f"{a.name} {list(a.default_levels)}"
-                                                                 for a in AXES.values()) + ")")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--methods", nargs="+", help=f"methods (default: all registered: {', '.join(METHODS)})")
-    p.add_argument("--preset", default="quick", help="generator preset when no --data is given")
-    p.add_argument("--data", type=Path, help="existing dataset (all axes but occlusion)")
-    p.add_argument("--config", type=Path, help="YAML/JSON with optional 'generator' and 'fit' sections")
-    p.add_argument("--seed", type=int, help="seed of the generator, the methods and the perturbations")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    p.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    levels = args.levels if args.levels else AXES[args.axis].default_levels
-    try:
-        report = run_stress(args.axis, levels, args.out, args.methods, args.preset, args.data, args.config, args.seed,
-                            progress=not args.no_progress)
-    except ValueError as exc:
-        print(f"mcd stress: {exc}", file=sys.stderr)
-        return 2
-    c = report.content
-    print(f"{'method':<10}" + "".join(f"{lv:>14g}" for lv in c["levels"]) + "   (PJE mm / non-collision %)")
-    for m in ordered_methods(c["results"]):
-        cells = [("-" if r["pje_mm"] is None else f"{r['pje_mm']:.1f}") + "/" +
-                 ("-" if r["non_collision_pct"] is None else f"{r['non_collision_pct']:.1f}") for r in c["results"][m]]
-        print(f"{m:<10}" + "".join(f"{x:>14}" for x in cells))
-    for t in c["targets"]:
-        if t["holds"] is False:
-            print(f"[mcd stress] target not met at {c['axis']} = {t['level']:g}: {t['target']}")
-    print(f"[mcd stress] wrote {report.json_path} and {report.png_path}"
-          + (f"; {report.failures} failure(s) recorded there" if report.failures else ""))
-    return 1 if report.failures else 0

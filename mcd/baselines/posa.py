@@ -9,11 +9,14 @@ replace PROX's fixed body parts (:mod:`mcd.baselines.prox`). Shapes: T frames, V
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 
-from mcd.baselines.prox import BaselineConfig, BaselineResult, BaselineScene, fit_baseline
+from mcd.baselines.config import BaselineConfig
+from mcd.baselines.prox import BaselineResult, fit_baseline
+from mcd.baselines.scene import BaselineScene
 from mcd.body import BodyModel, BodyParams
 from mcd.io.structures import SceneMesh
 
@@ -25,6 +28,7 @@ class PosaConfig(BaselineConfig):
     """POSA settings: :class:`~mcd.baselines.prox.BaselineConfig` plus contact_threshold, the
     probability at or above which a vertex is a contact candidate (0.5, POSA's)."""
 
+    method: ClassVar[str] = "posa"
     contact_threshold: float = 0.5
 
     def __post_init__(self) -> None:

@@ -6,6 +6,7 @@ each joint's rotation is expressed in world-aligned axes of the rest pose.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import numpy as np
@@ -15,6 +16,7 @@ import torch
 from mcd.body.base import MAIN_JOINTS, BodyModel, BodyOutput, BodyParams
 from mcd.body.body25 import BODY25_NAMES
 from mcd.body.parts import GROUPS, label_parts
+from mcd.body.pose_prior import PosePrior, anny_pose_prior
 
 #: Resolution presets: name -> Anny topology.
 RESOLUTIONS = {"full": "anny", "low": "notoes_collapse10pc"}
@@ -98,6 +100,8 @@ class AnnyBody(BodyModel):
     """Anny body; ``resolution`` "full" (13,718 vertices) or "low" (1,229 vertices)."""
 
     name = "anny"
+    #: z up, facing -y, left +x.
+    canonical_axes = np.eye(3)
 
     def __init__(self, resolution: str = "full", dtype: torch.dtype = torch.float32):
         super().__init__()
@@ -108,6 +112,7 @@ class AnnyBody(BodyModel):
         self.resolution = resolution
         self.version = f"{anny.__version__}/{RESOLUTIONS[resolution]}"
         self.anny = _anny_module(RESOLUTIONS[resolution])
+        self._held_rest: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None  # see fixed_shape
         self.shape_dim = len(self.anny.phenotype_labels)
         self.shape_names = list(self.anny.phenotype_labels)
         self.joint_names = list(self.anny.bone_labels)
@@ -139,23 +144,92 @@ class AnnyBody(BodyModel):
         self.anny.to(*args, **kwargs)
         return out
 
+    def fitting_model(self, resolution: str | None) -> BodyModel:
+        """Anny at ``resolution`` (the process-wide instance, used only when its dtype is this
+        model's: a shared model is never converted), else this model."""
+        if resolution is None or resolution == self.resolution:
+            return self
+        fit = load_anny(resolution)
+        return fit if fit.dtype == self.dtype else self
+
+    def pose_prior(self) -> PosePrior:
+        return anny_pose_prior(self)
+
+    @contextlib.contextmanager
+    def fixed_shape(self, shape: torch.Tensor):
+        """Within the block, the rest geometry of the (1, S) ``shape`` is computed once.
+
+        While a caller optimises poses with the shape held, each model call would rebuild the rest
+        mesh and skeleton from it. Calls whose shapes all equal ``shape`` and need no gradient with
+        respect to it reuse the block's rest geometry; anything else is computed as usual.
+        """
+        key = shape.detach().to(self.dtype).reshape(1, -1)
+        with torch.no_grad():
+            rest = self._rest_of(key)
+        outer, self._held_rest = self._held_rest, (key, rest)
+        try:
+            yield
+        finally:
+            self._held_rest = outer
+
     def default_shape(self) -> torch.Tensor:
         return torch.full((self.shape_dim,), 0.5, dtype=self.dtype)
 
     #: Anny phenotypes are normalised to [0, 1].
     shape_bounds = (0.0, 1.0)
 
+    def _rest_of(self, shape: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Anny's rest model ("rest_vertices" (U, V, 3), "rest_bone_poses" (U, J, 4, 4)) of (U, S) shapes."""
+        _, phenotypes, local_changes, facial_actions = self.anny.get_tensor_inputs(None, shape, None, None)
+        return self.anny.get_rest_model(
+            self.anny._get_phenotype_blendshape_coefficients(phenotypes, local_changes, facial_actions))
+
+    def _rest_geometry(self, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rest vertices (B, V, 3) and rest bone poses (B, J, 4, 4) of (B, S) shapes.
+
+        The rest geometry depends on the shape alone and is a large part of a forward and backward
+        pass, and the rows of a batch usually share one shape (a sequence's frames). It is computed
+        once per distinct shape: rows that are one tensor expanded (stride 0, one variable whose
+        gradient sums over the rows), or rows of equal values when no gradient flows to the shape.
+        Rows with their own storage whose shape needs a gradient keep their own computation: each
+        row gets its own gradient.
+        """
+        B = shape.shape[0]
+        needs_grad = torch.is_grad_enabled() and shape.requires_grad
+        inverse = None
+        if B == 1 or shape.stride(0) == 0:
+            unique = shape[:1]
+        elif needs_grad:
+            unique = shape
+        else:
+            unique, inverse = torch.unique(shape, dim=0, return_inverse=True)
+            if len(unique) == B:
+                unique, inverse = shape, None
+        unique = unique.to(self.dtype)
+        held = self._held_rest
+        if held is not None and not needs_grad and len(unique) == 1 and torch.equal(unique, held[0]):
+            rest = held[1]
+        else:
+            rest = self._rest_of(unique)
+        vertices, bone_poses = rest["rest_vertices"], rest["rest_bone_poses"]
+        if inverse is not None:
+            return vertices[inverse], bone_poses[inverse]
+        return vertices.expand(B, -1, -1), bone_poses.expand(B, -1, -1, -1)
+
     def _forward(self, params: BodyParams) -> BodyOutput:
         B = params.batch_size
         dt = self.dtype
         deltas = torch.eye(4, dtype=dt).repeat(B, len(self.joint_names), 1, 1)
         deltas[:, 1:, :3, :3] = roma.rotvec_to_rotmat(params.pose.to(dt))
-        shape = params.shape.to(dt)
-        out = self.anny(pose_parameters=deltas, phenotype_kwargs=shape, pose_parameterization="local-ref")
+        rest_vertices, rest_bone_poses = self._rest_geometry(params.shape)
+        # Anny's own forward pass (RiggedModelWithLinearBlendShapes.forward) from the rest geometry on.
+        transforms, bone_poses = self.anny.get_bone_transforms(deltas, rest_bone_poses,
+                                                               pose_parameterization="local-ref")
+        posed = self.anny.get_skinned_vertices(rest_vertices, transforms)
         R = roma.rotvec_to_rotmat(params.global_orient.to(dt))
         t = params.transl.to(dt)[:, None]
-        vertices = torch.einsum("bij,bvj->bvi", R, out["vertices"]) + t
-        joints = torch.einsum("bij,bvj->bvi", R, out["bone_poses"][:, :, :3, 3]) + t
+        vertices = torch.einsum("bij,bvj->bvi", R, posed) + t
+        joints = torch.einsum("bij,bvj->bvi", R, bone_poses[:, :, :3, 3]) + t
         keypoints = torch.einsum("kv,bvd->bkd", self.keypoint_regressor, vertices)
         return BodyOutput(vertices=vertices, joints=joints, keypoints=keypoints,
                           main_joints=joints[:, self.main_joint_index])

@@ -5,12 +5,17 @@ P articulated pose joints (the root excluded), S shape coefficients.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from mcd.body.pose_prior import PosePrior
 
 #: Body-part names of ``BodyModel.part_labels`` (index = label value).
 PART_NAMES: tuple[str, ...] = (
@@ -152,7 +157,8 @@ class BodyModel(torch.nn.Module):
     """A batched, differentiable body model (see ``mcd.body.anny_body`` / ``smplx_body``).
 
     Subclasses set: ``name``, ``version``, ``faces`` (F, 3) long, ``part_labels`` (V,) long,
-    ``joint_names`` (J), ``pose_joint_names`` (P), ``shape_dim`` (S), and implement ``_forward``.
+    ``joint_names`` (J), ``pose_joint_names`` (P), ``shape_dim`` (S), ``canonical_axes``, and
+    implement ``_forward`` and ``pose_prior``.
     """
 
     name: str
@@ -161,6 +167,8 @@ class BodyModel(torch.nn.Module):
     shape_dim: int
     joint_names: list[str]
     pose_joint_names: list[str]
+    #: (3, 3) columns: the body's left, back and up directions in the model's canonical coordinates.
+    canonical_axes: np.ndarray
 
     @property
     def num_vertices(self) -> int:
@@ -177,6 +185,21 @@ class BodyModel(torch.nn.Module):
 
     #: (low, high) box of valid shape values; the optimisers clamp to it (unbounded by default).
     shape_bounds: tuple[float, float] = (-math.inf, math.inf)
+
+    def fitting_model(self, resolution: str | None) -> "BodyModel":
+        """The model an optimiser evaluates in place of this one: the same body (same parameters)
+        at ``resolution`` where the model has several resolutions, else this model."""
+        return self
+
+    def fixed_shape(self, shape: torch.Tensor) -> contextlib.AbstractContextManager:
+        """A context in which the model may reuse the rest geometry of the (1, S) ``shape``, held fixed
+        by the caller (a speed-up only: outputs are unchanged). By default nothing is reused."""
+        return contextlib.nullcontext()
+
+    def pose_prior(self) -> "PosePrior":
+        """The anatomical pose prior of this model (:mod:`mcd.body.pose_prior`), in its dtype."""
+        raise NotImplementedError(f"body model {type(self).__name__} ({self.name!r}) defines no pose prior; "
+                                  "subclasses implement pose_prior()")
 
     def default_params(self, batch_size: int = 1) -> BodyParams:
         """B bodies at the neutral shape, rest pose, identity root, origin."""

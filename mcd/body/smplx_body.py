@@ -12,6 +12,7 @@ import torch
 
 from mcd.body.base import MAIN_JOINTS, BodyModel, BodyOutput, BodyParams
 from mcd.body.parts import GROUPS, label_parts
+from mcd.body.pose_prior import PosePrior, smplx_pose_prior
 
 #: SMPL-X joint names, in the model's order, for the 55 skeleton joints.
 SMPLX_JOINTS = (
@@ -58,6 +59,8 @@ class SMPLXBody(BodyModel):
 
     name = "smplx"
     resolution = "full"
+    #: y up, facing +z, left +x.
+    canonical_axes = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
     def __init__(self, model_path: str | Path, gender: str = "neutral", num_betas: int = 10,
                  dtype: torch.dtype = torch.float32):
@@ -87,6 +90,9 @@ class SMPLXBody(BodyModel):
         labels = label_parts(rest, self.faces.numpy(), group[dominant], forward=np.array([0.0, 0.0, 1.0]),
                              up=np.array([0.0, 1.0, 0.0]), hip_height=hip_height)
         self.register_buffer("part_labels", torch.as_tensor(labels), persistent=False)
+
+    def pose_prior(self) -> PosePrior:
+        return smplx_pose_prior(self)
 
     def default_shape(self) -> torch.Tensor:
         return torch.zeros(self.shape_dim, dtype=self.dtype)

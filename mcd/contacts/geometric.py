@@ -14,7 +14,7 @@ times a template times a test on the posed body:
   where level with the trunk's lowest point (legs hanging over an edge drop out).
 
 A template is where that support touches the body in the prior's neutral pose
-(:mod:`mcd.stages.priors`: standing for the feet and lying, seated for seat and back):
+(:mod:`mcd.body.pose_prior`: standing for the feet and lying, seated for seat and back):
 vertices facing the support within ``floor_band`` / ``seat_band`` / ``back_band`` /
 ``lying_band`` of its extreme point. Templates are anatomical, so they survive the pose
 errors of a Stage-1 body; the test on the posed body (the same facing test, within
@@ -35,7 +35,7 @@ measured on the scored frames themselves, reaches only 0.58 / 0.64 or 0.65 / 0.5
 touch the floor in 17% and 39% of the seated frames of the two sets, so their rule weighs 0.45
 (``seated_feet``): under the 0.5 of a contact label. Unlabelled, they are no longer pulled onto the
 floor by Stage 2, which keeps them out of it with its rigid-scene penetration term instead
-(``mcd.stages.stage2.Stage2Config.rigid_pen_weight``; without it `mcd_full`'s non-collision on
+(``mcd.stages.stage2_config.Stage2Config.rigid_pen_weight``; without it `mcd_full`'s non-collision on
 `standard` fell from 98.2% to 97.5%, with it 98.6%). Registering them in Stage 2 all the same, with
 its raycast threshold lowered to 0.4, made its PJE on the seed-1 set 145.4 mm instead of 141.4.
 
@@ -43,17 +43,22 @@ Shapes: B batch (frames), V body vertices.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
 from mcd.body import BodyModel
+from mcd.config import DictConfig, bounds
 from mcd.contacts.base import ContactEstimator, body_vertices, unit_gravity
 from mcd.geometry.mesh import vertex_normals
 
 
+_POSITIVE = bounds(0.0, lo_open=True)
+_COSINE = bounds(-1.0, 1.0, lo_open=True, hi_open=True)
+
+
 @dataclass(frozen=True)
-class GeometricContactConfig:
+class GeometricContactConfig(DictConfig):
     """Settings of :class:`GeometricContactEstimator` (lengths in m, cosines unitless).
 
     floor_band, seat_band, back_band, lying_band: depth of each rule's template band (m).
@@ -70,30 +75,19 @@ class GeometricContactConfig:
         floor; 0: only a standing body's do; 0.45: they may, see above).
     """
 
-    floor_band: float = 0.003
-    seat_band: float = 0.035
-    back_band: float = 0.01
-    lying_band: float = 0.08
-    band_softness: float = 0.008
-    facing_cos: float = 0.4
-    facing_softness: float = 0.08
-    seated_thigh_cos: float = 0.6
-    lying_torso_cos: float = 0.6
-    lean_sin: float = 0.4
-    posture_softness: float = 0.05
-    seated_feet: float = 0.45
-    gate_band: float = 0.065
-
-    def __post_init__(self) -> None:
-        for name in ("floor_band", "seat_band", "back_band", "lying_band", "gate_band", "band_softness", "facing_softness",
-                     "posture_softness"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"GeometricContactConfig.{name}: expected > 0, got {getattr(self, name)}")
-        if not 0.0 <= self.seated_feet <= 1.0:
-            raise ValueError(f"GeometricContactConfig.seated_feet: expected in [0, 1], got {self.seated_feet}")
-        for name in ("facing_cos", "seated_thigh_cos", "lying_torso_cos", "lean_sin"):
-            if not -1.0 < getattr(self, name) < 1.0:
-                raise ValueError(f"GeometricContactConfig.{name}: expected in (-1, 1), got {getattr(self, name)}")
+    floor_band: float = field(default=0.003, metadata=_POSITIVE)
+    seat_band: float = field(default=0.035, metadata=_POSITIVE)
+    back_band: float = field(default=0.01, metadata=_POSITIVE)
+    lying_band: float = field(default=0.08, metadata=_POSITIVE)
+    band_softness: float = field(default=0.008, metadata=_POSITIVE)
+    facing_cos: float = field(default=0.4, metadata=_COSINE)
+    facing_softness: float = field(default=0.08, metadata=_POSITIVE)
+    seated_thigh_cos: float = field(default=0.6, metadata=_COSINE)
+    lying_torso_cos: float = field(default=0.6, metadata=_COSINE)
+    lean_sin: float = field(default=0.4, metadata=_COSINE)
+    posture_softness: float = field(default=0.05, metadata=_POSITIVE)
+    seated_feet: float = field(default=0.45, metadata=bounds(0.0, 1.0))
+    gate_band: float = field(default=0.065, metadata=_POSITIVE)
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:
@@ -115,7 +109,7 @@ class GeometricContactEstimator(ContactEstimator):
     """Rule-based contacts of a body model's posed meshes (see the module docstring)."""
 
     def __init__(self, body_model: BodyModel, config: GeometricContactConfig | None = None):
-        from mcd.stages.priors import MODE_NAMES, pose_prior_for
+        from mcd.body.pose_prior import MODE_NAMES
 
         self.config = config or GeometricContactConfig()
         if not isinstance(self.config, GeometricContactConfig):
@@ -136,7 +130,7 @@ class GeometricContactEstimator(ContactEstimator):
         self.head = mask("head")
         self.thighs = (mask("thigh_left"), mask("thigh_right"))
         # Templates: where each support touches the body in the prior's neutral poses.
-        prior = pose_prior_for(body_model)
+        prior = body_model.pose_prior()
         P = len(body_model.pose_joint_names)
         poses = torch.stack([prior.mode_pose(MODE_NAMES.index(m), P) for m in ("standing", "seated")])
         with torch.no_grad():

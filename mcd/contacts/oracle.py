@@ -4,11 +4,12 @@ Shapes: T frames, V body vertices.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from mcd.config import DictConfig, bounds
 from mcd.contacts.base import ContactEstimator, body_vertices, unit_gravity
 from mcd.geometry.mesh import k_ring, vertex_adjacency
 
@@ -42,7 +43,7 @@ class OracleContactEstimator(ContactEstimator):
 
 
 @dataclass(frozen=True)
-class NoisyOracleConfig:
+class NoisyOracleConfig(DictConfig):
     """Degradations of the ground truth, applied in this order.
 
     dilation: grow each frame's contact set by this many rings of mesh neighbours.
@@ -50,18 +51,10 @@ class NoisyOracleConfig:
     independently with this probability. seed: the flips' random stream.
     """
 
-    flip_rate: float = 0.0
-    dilation: int = 0
-    erosion: int = 0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.flip_rate <= 1.0:
-            raise ValueError(f"NoisyOracleConfig.flip_rate: expected in [0, 1], got {self.flip_rate}")
-        for name in ("dilation", "erosion", "seed"):
-            value = getattr(self, name)
-            if int(value) != value or value < 0:
-                raise ValueError(f"NoisyOracleConfig.{name}: expected a non-negative integer, got {value}")
+    flip_rate: float = field(default=0.0, metadata=bounds(0.0, 1.0))
+    dilation: int = field(default=0, metadata=bounds(0))
+    erosion: int = field(default=0, metadata=bounds(0))
+    seed: int = field(default=0, metadata=bounds(0))
 
 
 def grow_contacts(labels: np.ndarray, faces: np.ndarray, rings: int) -> np.ndarray:

@@ -2,7 +2,7 @@
 signed-distance grids, clustering, Procrustes alignment and ARAP deformation. NumPy in, NumPy
 out, except where a docstring says torch."""
 from mcd.geometry.arap import ArapDiagnostics, ArapResult, ArapSolver, arap_deform, cotangent_weights
-from mcd.geometry.cluster import ClusterSelection, dbscan, select_front_cluster
+from mcd.geometry.cluster import dbscan
 from mcd.geometry.inside import InsideIndex, inside_mask, signed_distance
 from mcd.geometry.mesh import (
     CleanMeshResult,
@@ -28,7 +28,7 @@ from mcd.geometry.sdf import SceneSDF, exposed_points, grid_bounds_around, sdf_f
 
 __all__ = [
     "ArapDiagnostics", "ArapResult", "ArapSolver", "arap_deform", "cotangent_weights",
-    "ClusterSelection", "dbscan", "select_front_cluster",
+    "dbscan",
     "InsideIndex", "inside_mask", "signed_distance",
     "CleanMeshResult", "SubMesh", "TriMesh", "as_points", "boundary_edges", "check_mesh", "clean_mesh",
     "edges", "face_normals", "is_closed", "k_ring", "subdivide", "submesh", "vertex_adjacency",

@@ -1,12 +1,10 @@
-"""DBSCAN (Ester et al. 1996) on a KD-tree, and the front-cluster selection of Stage 2.
+"""DBSCAN (Ester et al. 1996) on a KD-tree.
 
 Our own implementation (scikit-learn is not a dependency; Open3D's is
 multithreaded with nondeterministic label order). Labels follow scikit-learn:
 a point counts itself among its neighbours, -1 marks noise. M points.
 """
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -15,7 +13,7 @@ from scipy.spatial import cKDTree
 
 from mcd.geometry.mesh import as_points
 
-__all__ = ["dbscan", "ClusterSelection", "select_front_cluster"]
+__all__ = ["dbscan"]
 
 
 def dbscan(points, eps: float, min_points: int) -> np.ndarray:
@@ -63,42 +61,3 @@ def dbscan(points, eps: float, min_points: int) -> np.ndarray:
         labels[a[first_of]] = labels[b[first_of]]
     return labels
 
-
-@dataclass
-class ClusterSelection:
-    """kept: (M,) bool points of the selected cluster; labels: (M,) int64 DBSCAN labels;
-    cluster: the selected label (-1 when no cluster qualified); n_clusters: clusters found;
-    distance: median distance of the kept points to the viewpoint (inf when none)."""
-
-    kept: np.ndarray
-    labels: np.ndarray
-    cluster: int
-    n_clusters: int
-    distance: float
-
-
-def select_front_cluster(points, eps: float, min_points: int, viewpoint=(0.0, 0.0, 0.0),
-                         min_cluster_size: int | None = None) -> ClusterSelection:
-    """Keep the dense cluster nearest the camera, dropping noise and far or small clusters.
-
-    points: (M, 3) ray hits, same frame as viewpoint (camera frame: the origin).
-    min_cluster_size: clusters with fewer points are discarded (default: min_points).
-    Nearness is the cluster's median distance to the viewpoint.
-    """
-    p = as_points(points)
-    vp = as_points(viewpoint, "viewpoint")
-    if vp.shape != (3,):
-        raise ValueError(f"viewpoint: expected shape (3,), got {vp.shape}")
-    labels = dbscan(p, eps, min_points)
-    min_size = min_points if min_cluster_size is None else min_cluster_size
-    n_clusters = int(labels.max()) + 1 if len(labels) else 0
-    dist = np.linalg.norm(p - vp, axis=1)
-    best, best_d = -1, np.inf
-    for c in range(n_clusters):
-        members = labels == c
-        if members.sum() >= min_size:
-            d = float(np.median(dist[members]))
-            if d < best_d:
-                best, best_d = c, d
-    kept = labels == best if best >= 0 else np.zeros(len(p), dtype=bool)
-    return ClusterSelection(kept=kept, labels=labels, cluster=best, n_clusters=n_clusters, distance=best_d)

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from mcd.geometry.mesh import as_points, check_mesh
 from mcd.geometry.raycast import build_o3d_scene
 
-__all__ = ["NearestResult", "PointIndex", "SurfacePoints", "SurfaceIndex"]
+__all__ = ["NearestResult", "PointIndex", "ScenePoints", "SurfacePoints", "SurfaceIndex"]
 
 
 @dataclass
@@ -55,6 +55,26 @@ class PointIndex:
         """Indices of the indexed points within radius of each query. queries: (Q, 3)."""
         q = as_points(queries, "queries")
         return self.tree.query_ball_point(q, radius)
+
+
+@dataclass
+class ScenePoints:
+    """Nearest scene points of Q queries, what the fitting stages' scene indices answer.
+
+    points: (Q, 3); normals: (Q, 3) outward unit normals there (the closest face's, or the nearest
+    vertex's), or None from an index that holds no normals; distances: (Q,) metres, inf where no
+    point lies within the query's max distance (the rows of ``points`` and ``normals`` are then
+    meaningless).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None
+    distances: np.ndarray
+
+    @property
+    def found(self) -> np.ndarray:
+        """(Q,) bool, a point was found within the max distance."""
+        return np.isfinite(self.distances)
 
 
 @dataclass

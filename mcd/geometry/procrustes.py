@@ -1,12 +1,14 @@
 """Similarity Procrustes (Umeyama 1991): the scale, rotation and translation that best
-map one point set onto another in the least-squares sense. Batched; torch (differentiable)
-or NumPy. P points per set.
+map one point set onto another in the least-squares sense, solved by
+``roma.rigid_points_registration``. Batched; torch (differentiable) or NumPy.
+P points per set.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+import roma
 import torch
 
 from mcd.tolerances import EPS_LENGTH
@@ -29,6 +31,7 @@ def similarity_procrustes(source, target, with_scale: bool = True) -> Procrustes
     """Align source onto target. source, target: (..., P, 3) with P >= 3 corresponding points.
 
     Reflections are excluded (det R = +1). with_scale=False gives the rigid fit.
+    NumPy inputs are solved in float64; torch inputs keep their dtype and device.
     Raises ValueError when the source set is degenerate (all points coincide).
     """
     as_numpy = not (isinstance(source, torch.Tensor) or isinstance(target, torch.Tensor))
@@ -43,20 +46,13 @@ def similarity_procrustes(source, target, with_scale: bool = True) -> Procrustes
         raise ValueError(f"source: expected shape (..., P, 3) with P >= 3, got {tuple(X.shape)}")
     if X.shape != Y.shape:
         raise ValueError(f"target: expected the source's shape {tuple(X.shape)}, got {tuple(Y.shape)}")
-    mx, my = X.mean(-2, keepdim=True), Y.mean(-2, keepdim=True)
-    Xc, Yc = X - mx, Y - my
-    var_x = (Xc**2).sum((-2, -1))
-    if (var_x <= EPS_LENGTH**2).any():
+    # roma divides by the source's spread: a point cloud collapsed to one point has no alignment.
+    if (((X - X.mean(-2, keepdim=True)) ** 2).sum((-2, -1)) <= EPS_LENGTH**2).any():
         raise ValueError("source: degenerate point set (all points coincide), no alignment defined")
-    cov = Yc.transpose(-2, -1) @ Xc  # (..., 3, 3)
-    U, S, Vh = torch.linalg.svd(cov)
-    d = torch.sign(torch.linalg.det(U @ Vh))
-    d = torch.where(d == 0, torch.ones_like(d), d)  # rank-deficient: any sign is optimal
-    D = torch.ones_like(S)
-    D[..., -1] = d
-    R = U @ torch.diag_embed(D) @ Vh
-    scale = (S * D).sum(-1) / var_x if with_scale else torch.ones_like(var_x)
-    t = (my - scale[..., None, None] * (mx @ R.transpose(-2, -1)))[..., 0, :]
+    if with_scale:
+        R, t, scale = roma.rigid_points_registration(X, Y, compute_scaling=True)
+    else:
+        (R, t), scale = roma.rigid_points_registration(X, Y), X.new_ones(X.shape[:-2])
     aligned = scale[..., None, None] * (X @ R.transpose(-2, -1)) + t[..., None, :]
     out = ProcrustesResult(aligned=aligned, scale=scale, R=R, t=t)
     if as_numpy:

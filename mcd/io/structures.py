@@ -1,6 +1,6 @@
 """In-memory structures of dataset format v1 (docs/dataset-format.md).
 
-Arrays are NumPy. Shapes use the letters of DESIGN.md section 3: T frames, V body
+Arrays are NumPy. Shapes use the letters of docs/conventions.md: T frames, V body
 vertices, N scene vertices, F faces, J joints, K keypoints, H x W images.
 """
 from __future__ import annotations

@@ -67,12 +67,14 @@ class Stage1Config(DictConfig):
         would show is below this, both yaw signs are fitted and the better kept; likewise the pitch
         signs when the image torso length relative to the model's is below it.
     lbfgs_history: L-BFGS history size.
-    fit_resolution: Anny topology used inside the fit ("low" is about 6x faster; the parameters are the same).
+    fit_resolution: resolution of the body model evaluated inside the fit (``BodyModel.fitting_model``;
+        a model with one resolution ignores it). The parameters mean the same at every resolution, so
+        the coarse "low" one is the default: Stage 1 needs only keypoints.
     default_depth_m: depth of a frame whose torso gives no depth cue and no other frame does either.
     poor_fit_px: frames whose mean reprojection error exceeds this are flagged "poor_fit".
     torch_threads: torch intra-op threads during the fit (restored afterwards); None leaves torch's
-        setting. The fit's tensors are small: on a shared 2-core machine 2 threads ran 14x slower
-        than 1 (benchmarks/bench_stage1.py).
+        setting. The fit's tensors are small, so more threads mostly add synchronisation; 1 is the
+        default (``benchmarks/bench_stage1.py --threads N`` measures it).
     """
 
     rho_px: float = 100.0

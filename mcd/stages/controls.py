@@ -1,4 +1,4 @@
-"""Movable area and ARAP control vertices of Stage 3 (paper section 3.4.1, DESIGN.md section 5).
+"""Movable area and ARAP control vertices of Stage 3 (paper section 3.4.1).
 
 Movable area: the nearest scene vertex of every body vertex near the scene, grown
 by k rings of mesh neighbours and restricted to the deformable parts, less the
@@ -217,16 +217,16 @@ class ControlSelection:
 
 
 def select_controls(body_vertices, body_normals, contact, scene_vertices, scene_normals, movable,
-                    nearest: NearestVertices, normal_dot_max: float = -0.8,
-                    collision_margin: float = 0.0, target_offset: float = 0.0,
-                    target: str = "body_vertex") -> ControlSelection:
+                    nearest: NearestVertices, *, normal_dot_max: float, collision_margin: float,
+                    target_offset: float, target: str) -> ControlSelection:
     """Pick the control vertices and their targets.
 
     body_vertices, body_normals: (V, 3) posed body and its unit vertex normals;
     contact: (V,) bool body vertices marked in contact (probability >= threshold);
     scene_vertices, scene_normals: (N, 3) the mesh the collision test runs on (Stage 3 uses the
     rest mesh: every ARAP solve starts from it); movable: (N,) bool; nearest: each body
-    vertex's nearest scene vertex (:func:`nearest_vertices`). normal_dot_max: test (3) passes
+    vertex's nearest scene vertex (:func:`nearest_vertices`). The tests' settings have no defaults
+    here: :class:`mcd.stages.stage3_config.Stage3Config` holds them. normal_dot_max: test (3) passes
     when n_body . n_scene < normal_dot_max. collision_margin: see :func:`normal_collisions`.
     target_offset: each target lies this far (m) beyond its body vertex along the body normal, so
     the body vertex ends strictly outside the deformed scene instead of on its surface, where

@@ -1,4 +1,4 @@
-"""Input checks shared by the sequence fits (Stage 2, the PROX/POSA baselines).
+"""Input checks shared by the sequence fits (Stages 2 and 3, the PROX/POSA baselines).
 
 Shapes: T frames.
 """
@@ -12,7 +12,7 @@ import torch
 from mcd.body.base import BodyModel, BodyParams
 from mcd.io.structures import SceneMesh
 
-__all__ = ["SequenceInputs", "as_tensor", "check_sequence_inputs"]
+__all__ = ["SequenceInputs", "as_tensor", "check_contact_probs", "check_sequence_inputs", "confident_keypoints"]
 
 def as_tensor(x, name: str, dtype=None) -> torch.Tensor:
     """A detached tensor of ``x`` (torch.Tensor or numpy.ndarray), converted to ``dtype`` when given."""
@@ -36,26 +36,28 @@ class SequenceInputs:
     dist: torch.Tensor | None
 
 
-def check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model) -> SequenceInputs:
+def check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model,
+                          params_name: str = "stage1_params") -> SequenceInputs:
     """Types, shapes and finiteness of the inputs every sequence fit takes.
 
-    stage1_params: BodyParams (T, ...), T >= 1; keypoints: (T, 25, 3) BODY_25 (u, v, confidence);
-    scene_cam: a SceneMesh; K: (3, 3); dist: (5,) or None; body_model: a BodyModel.
+    stage1_params: BodyParams (T, ...), T >= 1, the start (named ``params_name`` in errors);
+    keypoints: (T, 25, 3) BODY_25 (u, v, confidence); scene_cam: a SceneMesh; K: (3, 3); dist: (5,)
+    or None; body_model: a BodyModel.
     """
     if not isinstance(body_model, BodyModel):
         raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
     if not isinstance(stage1_params, BodyParams):
-        raise TypeError(f"stage1_params: expected BodyParams, got {type(stage1_params).__name__}")
+        raise TypeError(f"{params_name}: expected BodyParams, got {type(stage1_params).__name__}")
     if not isinstance(scene_cam, SceneMesh):
         raise TypeError(f"scene_cam: expected a SceneMesh (camera frame), got {type(scene_cam).__name__}")
     T = stage1_params.batch_size
     if T < 1:
-        raise ValueError("stage1_params: expected at least one frame, got 0")
+        raise ValueError(f"{params_name}: expected at least one frame, got 0")
     dt = body_model.dtype
     params = stage1_params.detach().to(dtype=dt)
     for f in fields(BodyParams):
         if not torch.isfinite(getattr(params, f.name)).all():
-            raise ValueError(f"stage1_params.{f.name}: contains non-finite values")
+            raise ValueError(f"{params_name}.{f.name}: contains non-finite values")
     kp = as_tensor(keypoints, "keypoints", dt)
     if kp.shape != (T, 25, 3):
         raise ValueError(f"keypoints: expected shape ({T}, 25, 3) (T, 25, 3) BODY_25, got {tuple(kp.shape)}")
@@ -69,3 +71,21 @@ def check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_mod
         if x is not None and not torch.isfinite(x).all():
             raise ValueError(f"{name}: contains non-finite values")
     return SequenceInputs(params=params, keypoints=kp, K=K_t, dist=dist_t)
+
+
+def check_contact_probs(contact_probs, n_frames: int, n_vertices: int) -> np.ndarray:
+    """(T, V) float64 contact probabilities, checked for shape and finiteness."""
+    probs = as_tensor(contact_probs, "contact_probs", torch.float64).cpu().numpy()
+    if probs.shape != (n_frames, n_vertices):
+        raise ValueError(f"contact_probs: expected shape ({n_frames}, {n_vertices}) (T, V), got {probs.shape}")
+    if not np.isfinite(probs).all():
+        raise ValueError("contact_probs: contains non-finite values")
+    return probs
+
+
+def confident_keypoints(keypoints: torch.Tensor, min_confidence: float) -> torch.Tensor:
+    """A copy of (T, 25, 3) keypoints with the confidence of those at or below ``min_confidence`` set to 0
+    (a reprojection term then ignores them)."""
+    kp = keypoints.clone()
+    kp[..., 2] = torch.where(kp[..., 2] > min_confidence, kp[..., 2], torch.zeros_like(kp[..., 2]))
+    return kp

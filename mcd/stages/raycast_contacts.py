@@ -1,4 +1,4 @@
-"""Raycast contact estimation of Stage 2 (paper section 3.3.1, DESIGN.md section 5).
+"""Raycast contact estimation of Stage 2 (paper section 3.3.1).
 
 For each frame: the contact vertices of the Stage-1 body are projected into the
 image and kept when they land inside the image and the person mask; a camera
@@ -53,7 +53,7 @@ from scipy.spatial import cKDTree
 from mcd.camera import project_points, world_to_camera_points
 from mcd.geometry.cluster import dbscan
 from mcd.geometry.mesh import check_mesh
-from mcd.geometry.nearest import PointIndex
+from mcd.geometry.nearest import NearestResult, PointIndex, ScenePoints
 from mcd.geometry.raycast import MeshRaycaster, RayHits
 from mcd.io.structures import SceneMesh
 from mcd.tolerances import MIN_PROJECT_DEPTH, RAYCAST_BODY_LAYER_TOL, RAYCAST_DUPLICATE_HIT_TOL
@@ -64,7 +64,6 @@ __all__ = [
     "FrameHits",
     "empty_hits",
     "SceneIndex",
-    "ScenePoints",
     "world_to_camera_scene",
     "raycast_frame",
     "raycast_contacts",
@@ -218,28 +217,20 @@ class SceneIndex:
             raise TypeError(f"scene_cam: expected a SceneMesh, got {type(scene_cam).__name__}")
         return cls(scene_cam.vertices, scene_cam.faces, nearest=nearest)
 
-    def nearest(self, queries: np.ndarray) -> "ScenePoints":
+    def nearest(self, queries: np.ndarray) -> ScenePoints:
         """Nearest scene points (surface or vertices, see the class docstring) of (Q, 3) queries."""
         q = np.ascontiguousarray(queries, dtype=np.float64)
         if q.ndim != 2 or q.shape[1] != 3:
             raise ValueError(f"queries: expected shape (Q, 3), got {q.shape}")
         if self._points is not None:
-            idx = self._points.query(q).indices if len(q) else np.zeros(0, np.int64)
-            return ScenePoints(points=self._points.points[idx], normals=None)
+            near = self._points.query(q) if len(q) else NearestResult(np.zeros(0), np.zeros(0, np.int64))
+            return ScenePoints(points=self._points.points[near.indices], normals=None, distances=near.distances)
         if len(q) == 0:
-            return ScenePoints(points=np.zeros((0, 3)), normals=np.zeros((0, 3)))
+            return ScenePoints(points=np.zeros((0, 3)), normals=np.zeros((0, 3)), distances=np.zeros(0))
         out = self.raycaster.scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
-        return ScenePoints(points=out["points"].numpy().astype(np.float64),
-                           normals=out["primitive_normals"].numpy().astype(np.float64))
-
-
-@dataclass
-class ScenePoints:
-    """Nearest scene points of Q queries: points (Q, 3); normals (Q, 3) unit normals of the faces they lie
-    on ("surface" mode), or None ("vertices" mode)."""
-
-    points: np.ndarray
-    normals: np.ndarray | None
+        points = out["points"].numpy().astype(np.float64)
+        return ScenePoints(points=points, normals=out["primitive_normals"].numpy().astype(np.float64),
+                           distances=np.linalg.norm(points - q, axis=1))
 
 
 def _min_points(points: np.ndarray, config: RaycastConfig) -> int:

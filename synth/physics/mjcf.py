@@ -1,7 +1,7 @@
 """MJCF (MuJoCo XML) of a built scene: static rigid geoms plus one 3D flex per soft part.
 
-Design (DESIGN.md section 8): flex elasticity is integrated by the ``discrete`` integrator
-with the CG or Newton solver (``implicit``/``implicitfast`` raise an error in MuJoCo 4).
+Flex elasticity is integrated by the ``discrete`` integrator with the CG or Newton solver
+(``implicit``/``implicitfast`` raise an error in MuJoCo 4).
 Each soft part is a ``flexcomp type="direct"`` whose points are the part's tet nodes in
 their fixed order, inside a static body carrying the part's pose, so flex vertex i is tet
 node i and :func:`soft_surface_positions` reads the deformed scene in rest-mesh order.
@@ -46,12 +46,12 @@ from typing import Mapping, NamedTuple
 import mujoco
 import numpy as np
 
+from synth.physics.config import MjcfOptions
 from synth.scenes.build import SceneBuild, SoftPart
 
 __all__ = [
     "BODY_CONTYPE",
     "BODY_CONAFFINITY",
-    "MjcfOptions",
     "scene_to_mjcf",
     "CompiledScene",
     "compile_scene",
@@ -73,80 +73,8 @@ BODY_CONAFFINITY = SCENE_RIGID_BIT | SCENE_SOFT_BIT
 #: Custom numeric of the scene MJCF carrying MjcfOptions.flex_damping (applied by compile_scene).
 FLEX_DAMPING_NUMERIC = "flex_damping"
 
-_DOFS = ("full", "trilinear", "quadratic")
-_SOLVERS = ("CG", "Newton")
 _SECTIONS = ("compiler", "option", "size", "default", "asset", "worldbody", "deformable", "contact",
              "equality", "tendon", "actuator", "sensor", "keyframe", "visual", "statistic", "custom", "extension")
-
-
-@dataclass(frozen=True)
-class MjcfOptions:
-    """Simulation settings of the scene model.
-
-    timestep: s, 1-4 ms suits the discrete integrator (4 ms settles a block on a cushion as
-    well as 2 ms in half the steps). solver: "CG" or "Newton".
-    tolerance, iterations: constraint solver. dof: "trilinear", "quadratic" or "full".
-    node_spacing: distance (m) between background-grid nodes of interpolated dofs along a
-    soft part's two longest local axes; thickness_spacing: along its shortest local axis
-    (a cell spans ``order`` node spacings; both ignored for "full"). contact_solref, contact_solimp,
-    friction: flex contacts (MuJoCo silently raises a solref time constant below two
-    timesteps, so it must be >= 2 * timestep).
-    flex_radius: collision thickness of flex elements (m). activelayers: tet layers below
-    the flex surface that collide. flex_damping: viscous damping on every flex degree of
-    freedom (N s/m): it stops slow free oscillations of single surface vertices far from a
-    body, and the fast oscillation of the light nodes of background cells that a rounded
-    part (the beanbag) barely fills, which grows without it on 5-7 cm cells; it vanishes at
-    rest, so the equilibrium stays. MuJoCo refuses joint damping on flex nodes in the XML,
-    so :func:`scene_to_mjcf` records it as the custom numeric ``flex_damping`` and
-    :func:`compile_scene` applies it. gravity: (3,) m/s^2. memory: MuJoCo arena size (e.g.
-    "256M"); None lets MuJoCo size it (raise it if mjWARN_CNSTRFULL / CONTACTFULL appear).
-    """
-
-    timestep: float = 0.004
-    solver: str = "CG"
-    tolerance: float = 1e-6
-    iterations: int = 100
-    dof: str = "trilinear"
-    node_spacing: float = 0.05
-    thickness_spacing: float = 0.2
-    contact_solref: tuple[float, float] = (0.008, 1.0)
-    contact_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
-    friction: float = 0.8
-    flex_radius: float = 0.001
-    activelayers: int = 2
-    flex_damping: float = 2.0
-    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    memory: str | None = None
-
-    def __post_init__(self):
-        if not 1e-4 <= self.timestep <= 0.01:
-            raise ValueError(f"MjcfOptions.timestep: expected a value in [1e-4, 1e-2] s, got {self.timestep!r}")
-        if not self.contact_solref[0] >= 2 * self.timestep:
-            raise ValueError(f"MjcfOptions.contact_solref: time constant {self.contact_solref[0]} s must be >= "
-                             f"2 * timestep = {2 * self.timestep} s")
-        if self.solver not in _SOLVERS:
-            raise ValueError(f"MjcfOptions.solver: expected one of {_SOLVERS} (flex needs CG or Newton), "
-                             f"got {self.solver!r}")
-        if self.dof not in _DOFS:
-            raise ValueError(f"MjcfOptions.dof: expected one of {_DOFS}, got {self.dof!r}")
-        if not self.tolerance > 0:
-            raise ValueError(f"MjcfOptions.tolerance: expected > 0, got {self.tolerance!r}")
-        if not (isinstance(self.iterations, int) and self.iterations >= 1):
-            raise ValueError(f"MjcfOptions.iterations: expected an integer >= 1, got {self.iterations!r}")
-        for name in ("node_spacing", "thickness_spacing"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"MjcfOptions.{name}: expected > 0 m, got {getattr(self, name)!r}")
-        if not (np.isfinite(self.flex_damping) and self.flex_damping >= 0):
-            raise ValueError(f"MjcfOptions.flex_damping: expected a finite value >= 0 (N s/m), got {self.flex_damping!r}")
-        if not self.flex_radius >= 0:
-            raise ValueError(f"MjcfOptions.flex_radius: expected >= 0 m, got {self.flex_radius!r}")
-        if not (isinstance(self.activelayers, int) and self.activelayers >= 1):
-            raise ValueError(f"MjcfOptions.activelayers: expected an integer >= 1, got {self.activelayers!r}")
-
-    @property
-    def order(self) -> int:
-        """Interpolation order: 1 trilinear, 2 quadratic, 0 full."""
-        return {"full": 0, "trilinear": 1, "quadratic": 2}[self.dof]
 
 
 def _fmt(values, precision: int = 10) -> str:
@@ -391,7 +319,7 @@ class IndentationProbe:
 def _block_xml(centre, size, mass: float) -> str:
     half = np.asarray(size, float) / 2
     pos = np.asarray(centre, float) + (0.0, 0.0, half[2] + 0.002)
-    # A vertical slide joint only: a free block would roll or slide off domes (DESIGN.md 8).
+    # A vertical slide joint only: a free block would roll or slide off a domed cushion.
     return (f'<body name="probe_block" pos="{_fmt(pos)}"><joint name="probe_block" type="slide" axis="0 0 1"/>'
             f'<geom name="probe_block" type="box" size="{_fmt(half)}" mass="{mass:.10g}" '
             f'contype="{BODY_CONTYPE}" conaffinity="{BODY_CONAFFINITY}" rgba="0.2 0.3 0.8 1"/></body>')

@@ -1,7 +1,7 @@
 """Quasi-static settling of one frame: apply the frame's pose, then step until equilibrium.
 
 The body is one rigid body whose only degree of freedom is a vertical slide joint (a free
-body keeps rolling on a cushion, DESIGN.md section 8); its articulated pose is imposed by
+body keeps rolling on a cushion); its articulated pose is imposed by
 moving its proxy spheres in place (``model.geom_pos``), spread over a few ramp steps so
 the cushion is pushed rather than struck. Gravity then settles the support: the loop
 stops once the contact forces carry the weight and nothing moves. The state carries over
@@ -17,45 +17,9 @@ import mujoco
 import numpy as np
 
 from synth.physics.certificate import ContactForces, SimulationError, body_contact_forces, warning_numbers
+from synth.physics.config import SettleConfig
 
-__all__ = ["SettleConfig", "BodyHandle", "SettleResult", "settle_frame"]
-
-
-@dataclass(frozen=True)
-class SettleConfig:
-    """Settling loop settings (steps are simulation steps of the model's timestep).
-
-    ramp_steps: steps over which a new pose is blended in. check_every: steps between
-    equilibrium checks (also the interval of the vertex-speed estimate). min_steps,
-    max_steps: bounds per frame; first_max_steps: for a sequence's first frame, which
-    starts from the rest scene with the body above it. force_tol: |force ratio - 1| to
-    accept. speed_tol: m/s for the fastest flex vertex and the body. stable_checks:
-    consecutive passing checks needed. max_drop: metres the body may fall below its
-    imposed height before it is declared unsupported (it fell through or off the scene).
-    """
-
-    ramp_steps: int = 5
-    check_every: int = 5
-    min_steps: int = 10
-    max_steps: int = 2000
-    first_max_steps: int = 6000
-    force_tol: float = 0.02
-    speed_tol: float = 0.005
-    stable_checks: int = 3
-    max_drop: float = 1.0
-
-    def __post_init__(self):
-        for name in ("ramp_steps", "check_every", "min_steps", "max_steps", "first_max_steps", "stable_checks"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= (0 if name == "ramp_steps" else 1)):
-                raise ValueError(f"SettleConfig.{name}: expected a positive integer, got {v!r}")
-        if min(self.max_steps, self.first_max_steps) < self.min_steps:
-            raise ValueError(f"SettleConfig: max_steps {self.max_steps} / first_max_steps {self.first_max_steps} "
-                             f"< min_steps {self.min_steps}")
-        for name in ("force_tol", "speed_tol", "max_drop"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"SettleConfig.{name}: expected a value > 0, got {v!r}")
+__all__ = ["BodyHandle", "SettleResult", "settle_frame"]
 
 
 @dataclass

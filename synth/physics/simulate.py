@@ -1,6 +1,7 @@
 """Ground truth of a body moving on soft furniture: MuJoCo flex simulation, frame by frame.
 
-``simulate_sequence(scene_build, body_model, motion, config, seed) -> GroundTruth``:
+``simulate_sequence(scene_build, body_model, motion, config, seed) -> GroundTruth``, the
+settings in :class:`synth.physics.config.SimConfig`:
 
 1. The motion (anchor frame) is mapped to the world through the scene's support surface
    and checked against the scene (inside the room, not inside rigid furniture).
@@ -20,7 +21,7 @@ Shapes: T frames, V body vertices, N scene vertices, J joints, P proxy spheres.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 
 import mujoco
 import numpy as np
@@ -28,62 +29,21 @@ import torch
 
 from mcd.body import BodyModel
 from mcd.io.structures import BodyParamsNP, GroundTruth
-from mcd.tolerances import CONTACT_DISTANCE
 from synth.motion import Motion, MotionAnchor, anchor_frame, make_motion
 from synth.physics.certificate import (
     Certificate, SimulationError, certify, penetration, scene_contact_mask,
 )
-from synth.physics.mjcf import (
-    BODY_CONAFFINITY, BODY_CONTYPE, MjcfOptions, compile_scene, scene_to_mjcf, soft_surface_positions,
-)
+from synth.physics.config import SimConfig
+from synth.physics.mjcf import BODY_CONAFFINITY, BODY_CONTYPE, compile_scene, scene_to_mjcf, soft_surface_positions
 from synth.physics.proxies import ProxyBuilder, proxy_mjcf
-from synth.physics.settle import BodyHandle, SettleConfig, settle_frame
+from synth.physics.settle import BodyHandle, settle_frame
 from synth.scenes.build import SceneBuild
 
-__all__ = ["SimConfig", "BodySimulation", "FrameResult", "simulate_sequence", "check_motion_in_scene"]
+__all__ = ["BodySimulation", "FrameResult", "simulate_sequence", "check_motion_in_scene"]
 
 _FAILURE_MODES = ("raise", "record")
 #: A resting foot presses into the floor by about a millimetre of contact softness: no lift for that.
 _FLOOR_SLACK = 0.002
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Simulation settings.
-
-    mjcf: scene model options (timestep, solver, flex dofs...); the 4 ms default step halves
-    the settling cost against 2 ms with the same equilibria. settle: per-frame loop.
-    support: scene support surface the motion is anchored to (None: the motion's own).
-    n_spheres: proxy spheres on the body. body_damping: slide-joint damping (N s/m); like
-    the flexes' damping (``MjcfOptions.flex_damping``) it speeds settling and vanishes at
-    rest, so it leaves the equilibrium alone. contact_distance: body/scene contact labels (m).
-    max_rigid_penetration: deepest the imposed pose may sink into rigid furniture (m)
-    before the motion is refused as not fitting the scene. on_failure: "raise" a
-    SimulationError at the first uncertified frame, or "record" it in the certificates.
-    """
-
-    mjcf: MjcfOptions = field(default_factory=lambda: MjcfOptions(timestep=0.004))
-    settle: SettleConfig = field(default_factory=SettleConfig)
-    support: str | None = None
-    n_spheres: int = 2000
-    body_damping: float = 1000.0
-    contact_distance: float = CONTACT_DISTANCE
-    max_rigid_penetration: float = 0.03
-    on_failure: str = "raise"
-
-    def __post_init__(self):
-        if not isinstance(self.mjcf, MjcfOptions):
-            raise TypeError(f"SimConfig.mjcf: expected MjcfOptions, got {type(self.mjcf).__name__}")
-        if not isinstance(self.settle, SettleConfig):
-            raise TypeError(f"SimConfig.settle: expected SettleConfig, got {type(self.settle).__name__}")
-        if not (isinstance(self.n_spheres, int) and self.n_spheres >= 10):
-            raise ValueError(f"SimConfig.n_spheres: expected an integer >= 10, got {self.n_spheres!r}")
-        for name in ("body_damping", "contact_distance", "max_rigid_penetration"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"SimConfig.{name}: expected a finite value >= 0, got {v!r}")
-        if self.on_failure not in _FAILURE_MODES:
-            raise ValueError(f"SimConfig.on_failure: expected one of {_FAILURE_MODES}, got {self.on_failure!r}")
 
 
 @dataclass
@@ -148,14 +108,16 @@ class BodySimulation:
     """The scene with one person in it, simulated frame by frame (keeps the MuJoCo state).
 
     scene_build: the scene. proxies: the person's :class:`ProxyBuilder`. config: settings.
-    Call :meth:`step` with each frame's imposed body vertices (V, 3), in order.
+    on_failure: "raise" a SimulationError at the first uncertified frame, or "record" it in
+    the certificates. Call :meth:`step` with each frame's imposed body vertices (V, 3), in order.
     """
 
     def __init__(self, scene_build: SceneBuild, proxies: ProxyBuilder, first_vertices: np.ndarray,
-                 config: SimConfig):
+                 config: SimConfig, on_failure: str = "raise"):
         self.scene_build = scene_build
         self.proxies = proxies
         self.config = config
+        self.on_failure = on_failure
         first = proxies.proxy(first_vertices)
         body = proxy_mjcf(first, proxies.mass_properties, config.body_damping, BODY_CONTYPE, BODY_CONAFFINITY,
                           friction=config.mjcf.friction)
@@ -208,14 +170,14 @@ class BodySimulation:
         cert = certify(res.forces, self.body.weight, res.max_vertex_speed, res.body_speed, res.warnings,
                        res.steps, res.converged, sink, pen)
         self.frames_done += 1
-        if not cert.passed and cfg.on_failure == "raise":
+        if not cert.passed and self.on_failure == "raise":
             raise SimulationError("; ".join(cert.failures), t, cert)
         return FrameResult(offset=res.offset, scene_vertices=scene_v, body_vertices=body_v,
                            body_signed_distance=pen.signed_distance, certificate=cert,
                            contact_force=res.forces.normal_magnitude)
 
 
-def _check_inputs(scene_build, body_model, motion, config, seed):
+def _check_inputs(scene_build, body_model, motion, config, seed, on_failure):
     if not isinstance(scene_build, SceneBuild):
         raise TypeError(f"scene_build: expected a synth.scenes.SceneBuild, got {type(scene_build).__name__}")
     if not isinstance(body_model, BodyModel):
@@ -226,16 +188,22 @@ def _check_inputs(scene_build, body_model, motion, config, seed):
         raise TypeError(f"config: expected a SimConfig, got {type(config).__name__}")
     if not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed: expected an int, got {type(seed).__name__}")
+    if on_failure not in _FAILURE_MODES:
+        raise ValueError(f"on_failure: expected one of {_FAILURE_MODES}, got {on_failure!r}")
 
 
 def simulate_sequence(scene_build: SceneBuild, body_model: BodyModel, motion: Motion | str,
-                      config: SimConfig | None = None, seed: int = 0) -> GroundTruth:
+                      config: SimConfig | None = None, seed: int = 0, support: str | None = None,
+                      on_failure: str = "raise") -> GroundTruth:
     """Simulate a motion on a scene and return its exact ground truth.
 
     scene_build: ``synth.scenes.build_scene(recipe)``. body_model: the body model whose
     vertices the ground truth holds (full-resolution Anny by default). motion: a
     :class:`synth.motion.Motion`, or a motion name generated here with ``seed``.
     seed: also picks where the proxy sampling starts; same inputs + seed -> same output.
+    support: scene support surface the motion is anchored to (None: the motion's own).
+    on_failure: "raise" a SimulationError at the first uncertified frame, or "record" it in
+    the certificates.
 
     Returns GroundTruth with body (settled params; transl includes the settled height),
     joints (T, J, 3), vertices (T, V, 3), scene_vertices (T, N, 3) in rest-mesh order,
@@ -247,8 +215,8 @@ def simulate_sequence(scene_build: SceneBuild, body_model: BodyModel, motion: Mo
     with ``on_failure="raise"``, an uncertified frame.
     """
     config = SimConfig() if config is None else config
-    _check_inputs(scene_build, body_model, motion, config, seed)
-    support = config.support or (motion.support if isinstance(motion, Motion) else None)
+    _check_inputs(scene_build, body_model, motion, config, seed, on_failure)
+    support = support or (motion.support if isinstance(motion, Motion) else None)
     if isinstance(motion, str):
         default_support = "lying" if motion == "lie_down" else "seat"
         support = support or default_support
@@ -272,7 +240,7 @@ def simulate_sequence(scene_build: SceneBuild, body_model: BodyModel, motion: Mo
     proxies = ProxyBuilder(body_model, motion.shape, n_spheres=config.n_spheres, seed=int(seed))
     check_motion_in_scene(scene_build, vertices, config.max_rigid_penetration, sample=proxies.vertex_ids)
 
-    sim = BodySimulation(scene_build, proxies, vertices[0], config)
+    sim = BodySimulation(scene_build, proxies, vertices[0], config, on_failure)
     T, N = motion.num_frames, len(scene_build.mesh.vertices)
     offsets = np.zeros(T)
     scene_vertices = np.zeros((T, N, 3))

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from mcd.geometry.mesh import face_normals
 from mcd.io.structures import SceneMesh
 from synth.scenes.recipes import (
     Beanbag, Bed, Occluder, Room, SceneRecipe, Slab, SoftMaterial, Sofa, Stool,
@@ -259,9 +260,7 @@ def _top_surface(part: SoftPart, min_normal_z: float = 0.9) -> np.ndarray:
     tet = part.tet
     v = tet.surface_vertices
     f = tet.surface_faces
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
-    world_nz = fn @ part.pose.rotation[2]
+    world_nz = face_normals(v, f) @ part.pose.rotation[2]
     up = np.unique(f[world_nz > min_normal_z])
     return part.vertex_index[up]
 

@@ -6,6 +6,7 @@ import tempfile
 
 import numpy as np
 
+from mcd.geometry.mesh import face_normals
 from mcd.io.structures import SceneMesh
 
 __all__ = ["save_scene_preview"]
@@ -44,8 +45,7 @@ def save_scene_preview(mesh: SceneMesh, path: str, vertices: np.ndarray | None =
     label = mesh.labels[faces[:, 0]]
     soft = mesh.deformable[faces[:, 0]]
     base = np.array([_SOFT if s else _PALETTE.get(mesh.label_names[l], _RIGID) for l, s in zip(label, soft)])
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    n = face_normals(v, faces)
     light = np.array([0.4, -0.5, 0.77])
     shade = 0.45 + 0.55 * np.clip(n @ (light / np.linalg.norm(light)), 0, 1)
     colours = np.clip(base * shade[:, None], 0, 1)

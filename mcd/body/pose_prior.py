@@ -1,4 +1,4 @@
-"""Pose and shape priors of the fitting stages (E_theta, E_alpha, E_beta of DESIGN.md section 5).
+"""The anatomical pose prior of each body model (the tables behind E_theta and E_alpha in :mod:`mcd.energy.priors`).
 
 The paper uses VPoser, whose weights are licensed; this module gives a prior
 that fits the embedded Anny model (and maps onto SMPL-X's body joints) from
@@ -109,8 +109,6 @@ _ANNY_TO_SMPLX = {
     "spine01": "spine3", "neck01": "neck", "head": "head", "clavicle": "collar", "upperarm01": "shoulder",
     "lowerarm01": "elbow",
 }
-#: Rotation from Anny's canonical axes (z up, facing -y) to SMPL-X's (y up, facing +z).
-_ANNY_TO_SMPLX_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 #: SMPL-X joints standing for several Anny bones: 3 spine joints for 5 bones, neck and head for 4.
 _SMPLX_CHAIN_SCALE = {"spine05": 5 / 3, "spine03": 5 / 3, "spine01": 5 / 3, "neck01": 2.0, "head": 2.0}
 #: SMPL-X rests in a T-pose: the arm is raised 0.84 rad further than Anny's A-pose, and the
@@ -262,24 +260,20 @@ def _table_rows(joint_frame, rename, rest_offsets: dict[str, np.ndarray] | None 
 
 
 def anny_pose_prior(model: BodyModel) -> PosePrior:
-    """The anatomical pose prior of an Anny body (any resolution)."""
-    if model.name != "anny":
-        raise ValueError(f"anny_pose_prior: expected an Anny body model, got {model.name!r}")
+    """The anatomical pose prior of an Anny body (any resolution); ``AnnyBody.pose_prior``."""
     joints = _rest_joints(model)
 
     def joint_frame(name):
         if name.startswith("lowerarm01"):
             side = name[-2:]
             return _hinge_frame(joints["upperarm01" + side], joints["lowerarm01" + side], joints["wrist" + side])
-        return np.eye(3), (0.0 if name.startswith("lowerleg01") else None)
+        return model.canonical_axes.T, (0.0 if name.startswith("lowerleg01") else None)
 
     return _assemble(model, _table_rows(joint_frame, rename=lambda n: (n, 1.0)))
 
 
 def smplx_pose_prior(model: BodyModel) -> PosePrior:
-    """The same anatomy on SMPL-X's 21 body joints (rest T-pose, y up, facing +z)."""
-    if model.name != "smplx":
-        raise ValueError(f"smplx_pose_prior: expected an SMPL-X body model, got {model.name!r}")
+    """The same anatomy on SMPL-X's 21 body joints (rest T-pose, y up, facing +z); ``SMPLXBody.pose_prior``."""
     joints = _rest_joints(model)
 
     def rename(name):
@@ -296,68 +290,8 @@ def smplx_pose_prior(model: BodyModel) -> PosePrior:
             fore = _unit(joints[side + "wrist"] - joints[side + "elbow"])
             flex = _unit(np.cross(fore, np.array([0.0, 0.0, 1.0])))
             return np.stack([flex, np.cross(flex, fore), fore]), 0.0
-        return _ANNY_TO_SMPLX_AXES.T, (0.0 if name.startswith("lowerleg01") else None)
+        return model.canonical_axes.T, (0.0 if name.startswith("lowerleg01") else None)
 
     offsets = {"upperarm01": np.array([0.0, _SMPLX_SHOULDER_SHIFT, 0.0]),
                "lowerarm01": np.array([_ANNY_REST_ELBOW, 0.0, 0.0])}
     return _assemble(model, _table_rows(joint_frame, rename, offsets))
-
-
-def pose_prior_for(model: BodyModel) -> PosePrior:
-    """The anatomical pose prior matching ``model`` (Anny or SMPL-X)."""
-    builders = {"anny": anny_pose_prior, "smplx": smplx_pose_prior}
-    if model.name not in builders:
-        raise ValueError(f"pose prior: expected a body model named one of {sorted(builders)}, got {model.name!r}")
-    return builders[model.name](model)
-
-
-def anatomical_components(pose: torch.Tensor, prior: PosePrior) -> torch.Tensor:
-    """(B, J, 3) flexion / abduction / twist components a_j = F_j r_j of the prior joints.
-
-    pose: (B, P, 3) axis-angle per pose joint of the model.
-    """
-    if pose.ndim != 3 or pose.shape[-1] != 3:
-        raise ValueError(f"pose: expected shape (B, P, 3), got {tuple(pose.shape)}")
-    return torch.einsum("jcd,bjd->bjc", prior.frames, pose[:, prior.pose_index])
-
-
-def joint_limit_term(pose: torch.Tensor, prior: PosePrior) -> torch.Tensor:
-    """(B,) squared excess of the anatomical components over the joint-limit box (rad^2)."""
-    a = anatomical_components(pose, prior)
-    excess = torch.relu(prior.lower - a) + torch.relu(a - prior.upper)
-    return excess.square().sum((1, 2))
-
-
-def _with_sole_pitch(a: torch.Tensor, prior: PosePrior) -> torch.Tensor:
-    """(..., J, 3) components with each ankle's flexion replaced by the sole's pitch relative to the
-    pelvis (hip + knee + ankle flexion; they add: the three turn about the same lateral axis)."""
-    if not len(prior.leg_rows):
-        return a
-    hip, knee, ankle = prior.leg_rows.unbind(1)
-    a = a.clone()
-    a[..., ankle, 0] = a[..., hip, 0] + a[..., knee, 0] + a[..., ankle, 0]
-    return a
-
-
-def neutral_pull_term(pose: torch.Tensor, prior: PosePrior) -> torch.Tensor:
-    """(B,) weighted squared distance of the prior joints to the nearest neutral pose (rad^2).
-
-    Each joint group (each leg, the rest of the body) takes its own nearest mode.
-    """
-    a = _with_sole_pitch(anatomical_components(pose, prior), prior)
-    d = (prior.pull * (a[:, None] - _with_sole_pitch(prior.modes, prior)).square()).sum(-1)  # (B, M, J)
-    per_group = torch.zeros(*d.shape[:2], len(GROUP_NAMES), dtype=d.dtype).index_add(2, prior.groups, d)
-    return per_group.min(1).values.sum(-1)
-
-
-def hyperbend_term(pose: torch.Tensor, prior: PosePrior) -> torch.Tensor:
-    """(B,) sum over elbows and knees of exp(straight - flexion)."""
-    flex = anatomical_components(pose, prior)[:, prior.hinge_rows, 0]
-    return torch.exp(prior.hinge_straight - flex).sum(-1)
-
-
-def shape_prior_term(shape: torch.Tensor, neutral: torch.Tensor) -> torch.Tensor:
-    """(B,) squared distance of (B, S) shapes to the (S,) neutral shape."""
-    if shape.ndim != 2 or neutral.shape != (shape.shape[1],):
-        raise ValueError(f"shape, neutral: expected (B, S) and (S,), got {tuple(shape.shape)} and {tuple(neutral.shape)}")
-    return (shape - neutral).square().sum(-1)

@@ -1,7 +1,8 @@
-"""The ``mcd`` command: a thin dispatcher over the packages' commands.
+"""The ``mcd`` command: a thin dispatcher over one module per command.
 
-Each command module exposes ``add_parser(subparsers)``, which registers its
-arguments and sets ``func(args) -> int``.
+Each command module in this package exposes ``add_parser(subparsers)``, which
+registers its arguments and sets ``func(args) -> int``; the library code it
+calls lives in ``validation.<command>`` and ``synth.generate``.
 """
 from __future__ import annotations
 
@@ -11,13 +12,14 @@ import sys
 
 #: Command modules, in the order ``mcd --help`` lists them.
 COMMAND_MODULES = (
-    "synth.generate",
-    "validation.fit",
-    "validation.evaluate",
-    "validation.bench",
-    "validation.stress",
-    "validation.regress",
-    "validation.demo",
+    "validation.cli.generate",
+    "validation.cli.fit",
+    "validation.cli.evaluate",
+    "validation.cli.view",
+    "validation.cli.bench",
+    "validation.cli.stress",
+    "validation.cli.regress",
+    "validation.cli.demo",
 )
 
 

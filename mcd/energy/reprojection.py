@@ -1,35 +1,13 @@
-"""Robust losses and reusable energy terms of the fitting stages (DESIGN.md section 5).
+"""E_J: the confidence-weighted robust reprojection term of every fitting stage.
 
-Every term returns one value per batch element (per frame), so a stage can sum
-them into its objective and still report per-frame losses. Shapes: B batch,
-K keypoints.
+Shapes: B batch, K keypoints.
 """
 from __future__ import annotations
 
 import torch
 
 from mcd.camera import project_points
-
-
-def geman_mcclure(sq_residual: torch.Tensor, rho: float) -> torch.Tensor:
-    """Geman-McClure robustifier rho^2 r^2 / (r^2 + rho^2), elementwise.
-
-    sq_residual: (...) squared residuals r^2 (any unit u^2); rho: scale in u.
-    Behaves like r^2 for r << rho and saturates at rho^2, so outliers pull with a bounded force.
-    """
-    _check_rho(rho)
-    return rho**2 * sq_residual / (sq_residual + rho**2)
-
-
-def geman_mcclure_unscaled(sq_residual: torch.Tensor, rho: float) -> torch.Tensor:
-    """Unscaled Geman-McClure r^2 / (r^2 + rho^2) in [0, 1), elementwise (3D contact terms)."""
-    _check_rho(rho)
-    return sq_residual / (sq_residual + rho**2)
-
-
-def _check_rho(rho: float) -> None:
-    if not rho > 0:
-        raise ValueError(f"rho: expected a positive robustifier scale, got {rho}")
+from mcd.energy.robust import geman_mcclure
 
 
 def reprojection_term(

@@ -1,4 +1,4 @@
-"""Loss terms shared by Stages 2 and 3 and the PROX/POSA baselines (pure functions).
+"""Temporal smoothness terms of Stages 2 and 3 and the PROX/POSA baselines (pure functions).
 
 Shapes: T frames, P pose joints.
 """

@@ -1,0 +1,118 @@
+"""Stage 2's settings (:class:`Stage2Config`); the stage is :mod:`mcd.stages.stage2`."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from mcd.config import DictConfig
+from mcd.energy.weights import EnergyWeights
+from mcd.stages.raycast_contacts import RaycastConfig
+
+__all__ = ["Stage2Config"]
+
+
+@dataclass(frozen=True)
+class Stage2Config(DictConfig):
+    """Stage 2 settings (:mod:`mcd.stages.stage2`; docs/method.md describes the stage). Where the
+    reference implementation has a value, the default is it, converted to this code's normalisation.
+
+    raycast: raycast contact estimation (:class:`~mcd.stages.raycast_contacts.RaycastConfig`).
+    energy: E2's weights and robustifier scales (:class:`~mcd.energy.weights.EnergyWeights`).
+    rigid_pen_weight: weight of E_rigid, the mean over the body's vertices of relu(-d)^2 (m^2), d the
+        signed distance to the scene's rigid parts (not in the paper; 0 gives the paper's objective).
+        1e6: 1% of the vertices 1 cm deep cost as much as a 3 cm mean contact error, enough to keep
+        feet out of the floor without bending the shared shape and poses to clear it.
+    rigid_sdf_voxel_m, rigid_sdf_margin_m: E_rigid's signed-distance grid
+        (:func:`mcd.geometry.sdf.sdf_from_scene`, built once per call): its spacing (m), and the
+        margin (m) around the bodies the translation pass starts from that it covers.
+    transl_iterations, transl_lr: translation-only Adam pass, 100 iterations at 0.1 (reference).
+    full_iterations, full_lr: full Adam pass on translation, orientation and pose, 100 at 1e-3
+        (reference). shape_lr: Adam rate of the shared shape, 3e-3: on Anny's phenotypes, 100
+        iterations can then correct a ~10% size error, while faster rates let the contacts bend the
+        other phenotypes.
+    lr_milestones, lr_gamma: step decay, the rate is multiplied by 0.3 at 50% and 75% of each pass (the
+        reference decays the full pass; decaying the translation pass too lets Adam settle to
+        millimetres instead of hovering at the 0.1 m step size).
+    optimize_shape: optimise the shared shape in the full pass.
+    rescale: rescale the Stage-1 bodies about the camera centre by the sequence's depth ratio before
+        the passes (docs/method.md); the shape is fitted by Adam (``rescale_iterations`` at
+        ``rescale_lr``, inside the shape bounds) to the scaled vertices of ``rescale_frames``
+        evenly spaced frames. rescale_tolerance: when the fitted shape's size misses the ratio by
+        more than this fraction (5%), no body of the model has that size: the hits are not contacts,
+        and every frame falls back ("implausible_scale"). rescale_range: ratios outside it (0.7-1.4,
+        bodies of about 1.2-2.4 m from Stage 1's near-neutral 1.7 m) fall back the same way.
+    outlier_window, outlier_distance: a frame whose translation-pass start lies more than
+        ``outlier_distance`` (m) from the median of the usable frames within ``outlier_window``
+        frames on either side (at least two of them) falls back ("temporal_outlier") and starts from
+        that median. 0.15 m: about three times the fastest motion between two frames at 5 fps, and
+        half the depth error a wrongly selected hit cluster makes.
+    pose_joints: pose joints optimised in the full pass; None = the pose prior's joints (Stage 1's
+        ``fit_joints`` default). Others keep their Stage-1 value.
+    nearest: nearest scene points of E_un: "surface" (closest point on the triangles, point-to-plane
+        residual) or "vertices" (nearest scene vertex, the paper's Chamfer); both from an index built
+        once per scene.
+    nearest_every: E_un's nearest points are re-queried every this many iterations, 5; the
+        point-to-plane residual stays right while the body slides along the surface in between, and
+        the queries are the only per-iteration cost that grows with the scene.
+    chunk_frames: the body model is evaluated on at most this many frames at a time (gradients
+        accumulate, so the result is that of one batch; bounds memory).
+    fit_resolution: Anny topology the passes evaluate ("low": a body evaluation is about 20x cheaper
+        than "full", same parameters, as in Stage 1); None = the input model. The raycast uses the
+        input model, whose vertices the fit model's surface carries (:class:`mcd.body.topology.SurfaceMap`).
+        Ignored for SMPL-X.
+    """
+
+    raycast: RaycastConfig = field(default_factory=RaycastConfig)
+    energy: EnergyWeights = field(default_factory=EnergyWeights)
+    rigid_pen_weight: float = 1.0e6
+    rigid_sdf_voxel_m: float = 0.03
+    rigid_sdf_margin_m: float = 0.1
+    transl_iterations: int = 100
+    transl_lr: float = 0.1
+    full_iterations: int = 100
+    full_lr: float = 1e-3
+    shape_lr: float = 3e-3
+    lr_milestones: tuple[float, ...] = (0.5, 0.75)
+    lr_gamma: float = 0.3
+    optimize_shape: bool = True
+    rescale: bool = True
+    rescale_frames: int = 8
+    rescale_iterations: int = 60
+    rescale_lr: float = 0.03
+    rescale_tolerance: float = 0.05
+    rescale_range: tuple[float, float] = (0.7, 1.4)
+    outlier_window: int = 2
+    outlier_distance: float = 0.15
+    pose_joints: tuple[str, ...] | None = None
+    nearest: str = "surface"
+    nearest_every: int = 5
+    chunk_frames: int = 64
+    fit_resolution: str | None = "low"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.raycast, RaycastConfig):
+            raise TypeError(f"Stage2Config.raycast: expected a RaycastConfig, got {type(self.raycast).__name__}")
+        if not isinstance(self.energy, EnergyWeights):
+            raise TypeError(f"Stage2Config.energy: expected an EnergyWeights, got {type(self.energy).__name__}")
+        for name in ("transl_lr", "full_lr", "shape_lr", "lr_gamma", "rescale_lr",
+                     "outlier_distance", "rescale_tolerance", "rigid_sdf_voxel_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"Stage2Config.{name}: expected > 0, got {getattr(self, name)}")
+        for name in ("rigid_pen_weight", "rigid_sdf_margin_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"Stage2Config.{name}: expected >= 0, got {getattr(self, name)}")
+        for name in ("transl_iterations", "full_iterations"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
+                raise ValueError(f"Stage2Config.{name}: expected an integer >= 0, got {getattr(self, name)}")
+        for name in ("nearest_every", "chunk_frames", "rescale_frames", "rescale_iterations", "outlier_window"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"Stage2Config.{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.rescale_range[0] <= 1.0 <= self.rescale_range[1]:
+            raise ValueError(f"Stage2Config.rescale_range: expected (low, high) with 0 < low <= 1 <= high, got "
+                             f"{self.rescale_range}")
+        if any(not 0.0 < m < 1.0 for m in self.lr_milestones):
+            raise ValueError(f"Stage2Config.lr_milestones: expected fractions in (0, 1), got {self.lr_milestones}")
+        if self.nearest not in ("surface", "vertices"):
+            raise ValueError(f"Stage2Config.nearest: expected 'surface' or 'vertices', got {self.nearest!r}")
+        if self.fit_resolution not in (None, "low", "full"):
+            raise ValueError(
+                f"Stage2Config.fit_resolution: expected None, 'low' or 'full', got {self.fit_resolution!r}")

@@ -1,0 +1,25 @@
+"""``mcd evaluate``: the command line of :func:`validation.evaluate.evaluate`."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mcd.io._files import write_json
+from validation.evaluate import evaluate, format_table
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="score results against ground truth")
+    p.add_argument("data", type=Path, help="dataset folder, sequence folder or PROX-style recording")
+    p.add_argument("results", type=Path, nargs="+", help="results folders written by mcd fit")
+    p.add_argument("--json", type=Path, help="write the report as JSON here")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    report = evaluate(args.data, args.results)
+    print(format_table(report))
+    if args.json:
+        write_json(args.json, report)
+        print(f"[mcd evaluate] wrote {args.json}")
+    return 0
