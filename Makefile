@@ -14,7 +14,7 @@ export MUJOCO_GL ?= osmesa
 export OMP_NUM_THREADS ?= 1
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup test test-fast demo bench clean
+.PHONY: setup test test-fast demo bench notebooks clean
 
 setup: $(STAMP_ANNY)
 
@@ -46,6 +46,10 @@ test-fast: setup
 
 demo: setup
 	@$(BIN)/mcd demo
+
+# Execute the walkthrough notebooks in place (small settings), to commit them with their figures.
+notebooks: setup
+	@$(BIN)/python notebooks/execute.py
 
 bench: setup
 	@for f in benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Literal
 
 import numpy as np
 import torch
@@ -17,7 +17,7 @@ import torch
 from mcd.baselines import BaselineResult, PosaConfig, ProxConfig, run_posa, run_prox
 from mcd.body import BodyModel, BodyParams, load_body_model
 from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
-from mcd.config import config_to_dict
+from mcd.config import DictConfig, bounds, choices, config_to_dict
 from mcd.io import BodyParamsNP, MethodResult, SceneMesh, Sequence, package_versions
 from mcd.contacts import (
     ESTIMATORS,
@@ -39,19 +39,15 @@ from mcd.stages.stage3_config import Stage3Config
 
 
 @dataclass(frozen=True)
-class BodyModelConfig:
+class BodyModelConfig(DictConfig):
     """Which body model the methods fit: ``kind`` "anny" or "smplx" (``model_path`` needed)."""
 
-    kind: str = "anny"
+    kind: Literal["anny", "smplx"] = "anny"
     model_path: str | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("anny", "smplx"):
-            raise ValueError(f"BodyModelConfig.kind: expected 'anny' or 'smplx', got {self.kind!r}")
 
 
 @dataclass(frozen=True)
-class ContactsConfig:
+class ContactsConfig(DictConfig):
     """The body-centric contact estimator: ``kind`` one of ``mcd.contacts.ESTIMATORS``.
 
     temporal_window: the default estimator's probabilities are averaged over this many frames on
@@ -60,20 +56,14 @@ class ContactsConfig:
         configured.
     """
 
-    kind: str = "default"
+    kind: str = field(default="default", metadata=choices(*ESTIMATORS))
     geometric: GeometricContactConfig = field(default_factory=GeometricContactConfig)
     noisy: NoisyOracleConfig = field(default_factory=NoisyOracleConfig)
-    temporal_window: int = 2
-
-    def __post_init__(self) -> None:
-        if self.kind not in ESTIMATORS:
-            raise ValueError(f"ContactsConfig.kind: expected one of {ESTIMATORS}, got {self.kind!r}")
-        if int(self.temporal_window) != self.temporal_window or self.temporal_window < 0:
-            raise ValueError(f"ContactsConfig.temporal_window: expected an integer >= 0, got {self.temporal_window}")
+    temporal_window: int = field(default=2, metadata=bounds(0))
 
 
 @dataclass(frozen=True)
-class FitConfig:
+class FitConfig(DictConfig):
     """Everything a method run depends on; stored with every result."""
 
     body: BodyModelConfig = field(default_factory=BodyModelConfig)

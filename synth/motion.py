@@ -365,15 +365,31 @@ def _shape_or_sample(shape, rng) -> np.ndarray:
     return drawn if shape is None else np.asarray(shape, float)
 
 
-# ----------------------------------------------------------------------------- motions
-def _sit_sequence(model, anchor, num_frames, fps, seed, shape, noise_deg, name, reverse):
+@dataclass
+class _Start:
+    """What every motion sets up first. rng: its generator, whose first draws are the person's
+    shape (S,); T frames; t: (T,) normalised time in [0, 1]; poser: that person's kinematics."""
+
+    rng: np.random.Generator
+    shape: np.ndarray
+    T: int
+    t: np.ndarray
+    poser: _Poser
+
+
+def _start(model, anchor, num_frames, fps, seed, shape) -> _Start:
+    shape = _check_common(model, anchor, num_frames, fps, seed, shape)
     rng = np.random.default_rng(seed)
     shape = _shape_or_sample(shape, rng)
     T = int(num_frames)
-    t = np.linspace(0.0, 1.0, T)
+    return _Start(rng, shape, T, np.linspace(0.0, 1.0, T), _Poser(model, shape))
+
+
+# ----------------------------------------------------------------------------- motions
+def _sit_sequence(model, anchor, m: _Start, fps, seed, noise_deg, name, reverse):
+    rng, shape, T, t, poser = m.rng, m.shape, m.T, m.t, m.poser
     start = rng.uniform(0.08, 0.22)
     end = rng.uniform(0.7, 0.85)
-    poser = _Poser(model, shape)
     seated = _seated_posture(rng)
     floor_gap = rng.uniform(0.02, 0.05)
     seated = _fit_knee(poser, seated, floor_gap, anchor)
@@ -427,28 +443,24 @@ def sit_down(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: 
     model: body model (the low-resolution Anny is enough). anchor: the seat. shape: (S,)
     fixed phenotype, or None to sample one. noise_deg: amplitude of the joint-angle noise.
     """
-    shape = _check_common(model, anchor, num_frames, fps, seed, shape)
-    return _sit_sequence(model, anchor, num_frames, fps, seed, shape, noise_deg, "sit_down", reverse=False)
+    m = _start(model, anchor, num_frames, fps, seed, shape)
+    return _sit_sequence(model, anchor, m, fps, seed, noise_deg, "sit_down", reverse=False)
 
 
 def get_up(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: float = 30.0, seed: int = 0,
            shape=None, noise_deg: float = 2.0) -> Motion:
     """Seated, then leaning forward and standing up (feet stay planted). Arguments as
     :func:`sit_down`."""
-    shape = _check_common(model, anchor, num_frames, fps, seed, shape)
-    return _sit_sequence(model, anchor, num_frames, fps, seed, shape, noise_deg, "get_up", reverse=True)
+    m = _start(model, anchor, num_frames, fps, seed, shape)
+    return _sit_sequence(model, anchor, m, fps, seed, noise_deg, "get_up", reverse=True)
 
 
 def seated_shift(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: float = 30.0, seed: int = 0,
                  shape=None, noise_deg: float = 2.0) -> Motion:
     """Seated: shifting the weight from side to side, then leaning back (against the
     backrest when there is one). Arguments as :func:`sit_down`."""
-    shape = _check_common(model, anchor, num_frames, fps, seed, shape)
-    rng = np.random.default_rng(seed)
-    shape = _shape_or_sample(shape, rng)
-    T = int(num_frames)
-    t = np.linspace(0.0, 1.0, T)
-    poser = _Poser(model, shape)
+    m = _start(model, anchor, num_frames, fps, seed, shape)
+    rng, shape, T, t, poser = m.rng, m.shape, m.T, m.t, m.poser
     seated = _fit_knee(poser, _seated_posture(rng), rng.uniform(0.02, 0.05), anchor)
     lean_start = rng.uniform(0.5, 0.65)
     shift_amp = rng.uniform(0.03, 0.06)
@@ -487,12 +499,8 @@ def lie_down(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: 
     """Seated at the front edge, then lying back: flat on a long support (a bed: the
     thighs stay on the mattress, the lower legs hang over the edge), reclined on a short
     one (a beanbag). Anchored to the "lying" support. Arguments as :func:`sit_down`."""
-    shape = _check_common(model, anchor, num_frames, fps, seed, shape)
-    rng = np.random.default_rng(seed)
-    shape = _shape_or_sample(shape, rng)
-    T = int(num_frames)
-    t = np.linspace(0.0, 1.0, T)
-    poser = _Poser(model, shape)
+    m = _start(model, anchor, num_frames, fps, seed, shape)
+    rng, shape, T, t, poser = m.rng, m.shape, m.T, m.t, m.poser
     bed = anchor.half_depth > 0.7
     seated = _fit_knee(poser, _seated_posture(rng), rng.uniform(0.0, 0.04), anchor)
     end_lean = np.radians(rng.uniform(85, 90) if bed else rng.uniform(45, 60))

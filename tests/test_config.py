@@ -146,6 +146,39 @@ def test_config_error_survives_pickling():  # raised in worker processes
                                                 "render.width: expected a value in [16, 1920], got 5")
 
 
+# ----------------------------------------------------------------------------- the methods' config
+@pytest.mark.parametrize("data, key", [
+    ({"stage1": {"optimize_shape": "no"}}, "stage1.optimize_shape"),  # a non-empty string once read as true
+    ({"stage1": {"camera_iterations": 2.5}}, "stage1.camera_iterations"),
+    ({"stage1": {"anneal": []}}, "stage1.anneal"),
+    ({"stage1": {"anneal": [{"pose_prior_weight": -1.0, "shape_prior_weight": 1.0, "hyperbend_weight": 1.0,
+                             "iterations": 5}]}}, "stage1.anneal[0].pose_prior_weight"),
+    ({"stage2": {"rescale_range": [1.1, 1.4]}}, "stage2.rescale_range"),
+    ({"stage2": {"lr_milestones": [0.5, 1.0]}}, "stage2.lr_milestones"),
+    ({"stage2": {"raycast": {"contact_threshold": 0.0}}}, "stage2.raycast.contact_threshold"),
+    ({"stage3": {"energy": {"rho_px": 0.0}}}, "stage3.energy.rho_px"),
+    ({"stage3": {"control_target": "vertex"}}, "stage3.control_target"),
+    ({"prox": {"contact_parts": ["tail"]}}, "prox.contact_parts"),
+    ({"posa": {"contact_threshold": 0.0}}, "posa.contact_threshold"),
+    ({"contacts": {"kind": "magic"}}, "contacts.kind"),
+    ({"body": {"kind": "smpl"}}, "body.kind"),
+    ({"seed": 1.5}, "seed"),
+])
+def test_fit_config_errors_name_the_dotted_key(data, key):
+    from mcd.pipeline import FitConfig
+
+    with pytest.raises(ConfigError) as err:
+        config_from_dict(FitConfig, data)
+    assert err.value.key == key and err.value.message.startswith("expected")
+
+
+def test_fit_config_round_trip():
+    from mcd.pipeline import FitConfig
+
+    cfg = FitConfig()
+    assert FitConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
 # ----------------------------------------------------------------------------- the reader
 def test_yaml_and_json_files(tmp_path):
     yml = tmp_path / "c.yaml"

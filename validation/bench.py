@@ -29,7 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcd.config import config_from_dict, config_to_dict, load_config_file
+from mcd.config import DictConfig, config_from_dict, config_to_dict, load_config_file
 from mcd.io import package_versions
 from mcd.io._files import write_json
 from mcd.pipeline import METHODS, FitConfig
@@ -42,7 +42,7 @@ CONFIG_SECTIONS = ("generator", "fit")
 
 
 @dataclass(frozen=True)
-class BenchConfig:
+class BenchConfig(DictConfig):
     """A resolved benchmark: generator overrides (a dict for ``synth.config.load_config``), the
     methods' FitConfig and the seed override of both (None: each config's own)."""
 

@@ -1,10 +1,11 @@
 """Settings of the PROX and POSA baselines (:mod:`mcd.baselines.prox`, :mod:`mcd.baselines.posa`)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
 
-from mcd.config import DictConfig
+from mcd.body import PART_NAMES
+from mcd.config import DictConfig, bounds, choices
 
 __all__ = ["PROX_CONTACT_PARTS", "BaselineConfig", "ProxConfig"]
 
@@ -58,61 +59,35 @@ class BaselineConfig(DictConfig):
     #: The method name prefixing the result's report keys (``prox_contact``...).
     method: ClassVar[str] = "baseline"
 
-    keypoint_min_confidence: float = 0.3
-    rho_px: float = 100.0
-    reprojection_weight: float = 0.01
-    joint_limit_weight: float = 100.0
-    pose_prior_weight: float = 0.05
-    hyperbend_weight: float = 0.01
-    penetration_weight: float = 3.0e7
-    contact_weight: float = 100.0
-    rho_contact_m: float = 0.05
-    contact_radius_m: float = 0.1
-    contact_angle_deg: float = 45.0
-    temporal_transl_weight: float = 10.0
-    temporal_orient_weight: float = 100.0
-    temporal_pose_weight: float = 10.0
-    iterations: int = 100
-    lr: float = 0.01
-    pose_lr: float = 1e-3
-    lr_milestones: tuple[float, ...] = (0.5, 0.75)
-    lr_gamma: float = 0.3
+    keypoint_min_confidence: float = field(default=0.3, metadata=bounds(0.0, 1.0, hi_open=True))
+    rho_px: float = field(default=100.0, metadata=bounds(0.0, lo_open=True))
+    reprojection_weight: float = field(default=0.01, metadata=bounds(0.0))
+    joint_limit_weight: float = field(default=100.0, metadata=bounds(0.0))
+    pose_prior_weight: float = field(default=0.05, metadata=bounds(0.0))
+    hyperbend_weight: float = field(default=0.01, metadata=bounds(0.0))
+    penetration_weight: float = field(default=3.0e7, metadata=bounds(0.0))
+    contact_weight: float = field(default=100.0, metadata=bounds(0.0))
+    rho_contact_m: float = field(default=0.05, metadata=bounds(0.0, lo_open=True))
+    contact_radius_m: float = field(default=0.1, metadata=bounds(0.0, lo_open=True))
+    contact_angle_deg: float = field(default=45.0, metadata=bounds(0.0, 180.0, lo_open=True))
+    temporal_transl_weight: float = field(default=10.0, metadata=bounds(0.0))
+    temporal_orient_weight: float = field(default=100.0, metadata=bounds(0.0))
+    temporal_pose_weight: float = field(default=10.0, metadata=bounds(0.0))
+    iterations: int = field(default=100, metadata=bounds(0))
+    lr: float = field(default=0.01, metadata=bounds(0.0, lo_open=True))
+    pose_lr: float = field(default=1e-3, metadata=bounds(0.0, lo_open=True))
+    lr_milestones: tuple[float, ...] = field(default=(0.5, 0.75), metadata=bounds(0.0, 1.0, lo_open=True, hi_open=True))
+    lr_gamma: float = field(default=0.3, metadata=bounds(0.0, lo_open=True))
     pose_joints: tuple[str, ...] | None = None
-    nearest: str = "surface"
-    nearest_every: int = 1
-    sdf_voxel_m: float = 0.02
-    sdf_truncation_m: float = 0.2
-    sdf_margin_m: float = 0.3
-    sdf_max_points: int = 4_000_000
-    fit_resolution: str = "low"
-    chunk_frames: int = 64
-    penetration_flag_m: float = 0.02
-
-    def __post_init__(self) -> None:
-        name = type(self).__name__
-        if not 0.0 <= self.keypoint_min_confidence < 1.0:
-            raise ValueError(f"{name}.keypoint_min_confidence: expected in [0, 1), got {self.keypoint_min_confidence}")
-        for f in ("rho_px", "rho_contact_m", "contact_radius_m", "lr", "pose_lr", "lr_gamma", "sdf_voxel_m",
-                  "sdf_truncation_m", "penetration_flag_m"):
-            if not getattr(self, f) > 0:
-                raise ValueError(f"{name}.{f}: expected > 0, got {getattr(self, f)}")
-        for f in ("reprojection_weight", "joint_limit_weight", "pose_prior_weight", "hyperbend_weight",
-                  "penetration_weight", "contact_weight", "temporal_transl_weight", "temporal_orient_weight",
-                  "temporal_pose_weight", "sdf_margin_m"):
-            if not getattr(self, f) >= 0:
-                raise ValueError(f"{name}.{f}: expected >= 0, got {getattr(self, f)}")
-        if not 0.0 < self.contact_angle_deg <= 180.0:
-            raise ValueError(f"{name}.contact_angle_deg: expected in (0, 180], got {self.contact_angle_deg}")
-        for f, low in (("iterations", 0), ("nearest_every", 1), ("chunk_frames", 1), ("sdf_max_points", 8)):
-            v = getattr(self, f)
-            if isinstance(v, bool) or int(v) != v or v < low:
-                raise ValueError(f"{name}.{f}: expected an integer >= {low}, got {v}")
-        if any(not 0.0 < m < 1.0 for m in self.lr_milestones):
-            raise ValueError(f"{name}.lr_milestones: expected fractions in (0, 1), got {self.lr_milestones}")
-        if self.nearest not in ("surface", "vertices"):
-            raise ValueError(f"{name}.nearest: expected 'surface' or 'vertices', got {self.nearest!r}")
-        if self.fit_resolution not in ("low", "full"):
-            raise ValueError(f"{name}.fit_resolution: expected 'low' or 'full', got {self.fit_resolution!r}")
+    nearest: Literal["surface", "vertices"] = "surface"
+    nearest_every: int = field(default=1, metadata=bounds(1))
+    sdf_voxel_m: float = field(default=0.02, metadata=bounds(0.0, lo_open=True))
+    sdf_truncation_m: float = field(default=0.2, metadata=bounds(0.0, lo_open=True))
+    sdf_margin_m: float = field(default=0.3, metadata=bounds(0.0))
+    sdf_max_points: int = field(default=4_000_000, metadata=bounds(8))
+    fit_resolution: Literal["low", "full"] = "low"
+    chunk_frames: int = field(default=64, metadata=bounds(1))
+    penetration_flag_m: float = field(default=0.02, metadata=bounds(0.0, lo_open=True))
 
 
 @dataclass(frozen=True)
@@ -121,13 +96,7 @@ class ProxConfig(BaselineConfig):
     (names of ``mcd.body.PART_NAMES``; default :data:`PROX_CONTACT_PARTS`)."""
 
     method: ClassVar[str] = "prox"
-    contact_parts: tuple[str, ...] = PROX_CONTACT_PARTS
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not self.contact_parts or any(not isinstance(p, str) for p in self.contact_parts):
-            raise ValueError(f"ProxConfig.contact_parts: expected a non-empty tuple of part names, "
-                             f"got {self.contact_parts!r}")
+    contact_parts: tuple[str, ...] = field(default=PROX_CONTACT_PARTS, metadata=choices(*PART_NAMES))
 
 
 # ----------------------------------------------------------------------------- scene

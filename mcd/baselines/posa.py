@@ -8,7 +8,7 @@ replace PROX's fixed body parts (:mod:`mcd.baselines.prox`). Shapes: T frames, V
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -18,6 +18,7 @@ from mcd.baselines.config import BaselineConfig
 from mcd.baselines.prox import BaselineResult, fit_baseline
 from mcd.baselines.scene import BaselineScene
 from mcd.body import BodyModel, BodyParams
+from mcd.config import bounds
 from mcd.io.structures import SceneMesh
 
 __all__ = ["PosaConfig", "posa_contact_sets", "run_posa"]
@@ -29,12 +30,7 @@ class PosaConfig(BaselineConfig):
     probability at or above which a vertex is a contact candidate (0.5, POSA's)."""
 
     method: ClassVar[str] = "posa"
-    contact_threshold: float = 0.5
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not 0.0 < self.contact_threshold <= 1.0:
-            raise ValueError(f"PosaConfig.contact_threshold: expected in (0, 1], got {self.contact_threshold}")
+    contact_threshold: float = field(default=0.5, metadata=bounds(0.0, 1.0, lo_open=True))
 
 
 def posa_contact_sets(contact_probs, threshold: float = 0.5) -> np.ndarray:

@@ -8,9 +8,9 @@ consecutive frames; where the reference implementation has a value, the default 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from mcd.config import DictConfig
+from mcd.config import DictConfig, bounds
 from mcd.energy.prior_sum import PriorWeights
 
 __all__ = ["EnergyWeights"]
@@ -40,32 +40,19 @@ class EnergyWeights(DictConfig):
         starting pose where they do not ask for a change.
     """
 
-    keypoint_min_confidence: float = 0.3
-    rho_px: float = 100.0
-    rho_contact_m: float = 0.05
-    reprojection_weight: float = 0.01
-    obs_weight: float = 100.0
-    un_weight: float = 100.0
-    temporal_transl_weight: float = 10.0
-    temporal_orient_weight: float = 100.0
-    temporal_pose_weight: float = 10.0
-    joint_limit_weight: float = 100.0
-    pose_prior_weight: float = 0.05
-    pose_anchor_weight: float = 100.0
-    shape_prior_weight: float = 0.05
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.keypoint_min_confidence < 1.0:
-            raise ValueError(
-                f"EnergyWeights.keypoint_min_confidence: expected in [0, 1), got {self.keypoint_min_confidence}")
-        for name in ("rho_px", "rho_contact_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"EnergyWeights.{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("reprojection_weight", "obs_weight", "un_weight", "temporal_transl_weight",
-                     "temporal_orient_weight", "temporal_pose_weight", "joint_limit_weight", "pose_prior_weight",
-                     "pose_anchor_weight", "shape_prior_weight"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"EnergyWeights.{name}: expected >= 0, got {getattr(self, name)}")
+    keypoint_min_confidence: float = field(default=0.3, metadata=bounds(0.0, 1.0, hi_open=True))
+    rho_px: float = field(default=100.0, metadata=bounds(0.0, lo_open=True))
+    rho_contact_m: float = field(default=0.05, metadata=bounds(0.0, lo_open=True))
+    reprojection_weight: float = field(default=0.01, metadata=bounds(0.0))
+    obs_weight: float = field(default=100.0, metadata=bounds(0.0))
+    un_weight: float = field(default=100.0, metadata=bounds(0.0))
+    temporal_transl_weight: float = field(default=10.0, metadata=bounds(0.0))
+    temporal_orient_weight: float = field(default=100.0, metadata=bounds(0.0))
+    temporal_pose_weight: float = field(default=10.0, metadata=bounds(0.0))
+    joint_limit_weight: float = field(default=100.0, metadata=bounds(0.0))
+    pose_prior_weight: float = field(default=0.05, metadata=bounds(0.0))
+    pose_anchor_weight: float = field(default=100.0, metadata=bounds(0.0))
+    shape_prior_weight: float = field(default=0.05, metadata=bounds(0.0))
 
     def priors(self) -> PriorWeights:
         """The factors of :func:`mcd.energy.prior_sum.prior_sum` (joint limits, neutral pull, pose anchor, shape)."""

@@ -1,4 +1,5 @@
-"""Typed configuration of the fitting stages (plain dataclasses; ``to_dict``/``from_dict`` for files).
+"""Typed configuration of the fitting stages (:class:`~mcd.config.DictConfig` dataclasses: fields
+checked on construction, ``to_dict``/``from_dict`` for files).
 
 Weights multiply energies whose units are: reprojection px^2, pose terms rad^2,
 shape (phenotype or beta units)^2. Later stages add their configs here.
@@ -6,12 +7,13 @@ shape (phenotype or beta units)^2. Later stages add their configs here.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
-from mcd.config import DictConfig
+from mcd.config import DictConfig, bounds
 
 
 @dataclass(frozen=True)
-class AnnealStep:
+class AnnealStep(DictConfig):
     """One L-BFGS run of Stage 1 at fixed prior weights.
 
     pose_prior_weight: lambda_theta on the pull toward the neutral pose.
@@ -20,17 +22,10 @@ class AnnealStep:
     iterations: L-BFGS iterations (each may evaluate the energy a few times in the line search).
     """
 
-    pose_prior_weight: float
-    shape_prior_weight: float
-    hyperbend_weight: float
-    iterations: int
-
-    def __post_init__(self) -> None:
-        for name in ("pose_prior_weight", "shape_prior_weight", "hyperbend_weight"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"AnnealStep.{name}: expected >= 0, got {getattr(self, name)}")
-        if int(self.iterations) != self.iterations or self.iterations < 1:
-            raise ValueError(f"AnnealStep.iterations: expected a positive integer, got {self.iterations}")
+    pose_prior_weight: float = field(metadata=bounds(0.0))
+    shape_prior_weight: float = field(metadata=bounds(0.0))
+    hyperbend_weight: float = field(metadata=bounds(0.0))
+    iterations: int = field(metadata=bounds(1))
 
 
 #: Strong prior first (the body turns and scales, limbs stay near rest), weak prior last.
@@ -40,8 +35,6 @@ DEFAULT_ANNEAL = (
     AnnealStep(pose_prior_weight=20.0, shape_prior_weight=10.0, hyperbend_weight=3.0, iterations=20),
     AnnealStep(pose_prior_weight=5.0, shape_prior_weight=5.0, hyperbend_weight=1.0, iterations=30),
 )
-
-_SHAPE_MODES = ("shared", "per_frame")
 
 
 @dataclass(frozen=True)
@@ -77,51 +70,26 @@ class Stage1Config(DictConfig):
         default (``benchmarks/bench_stage1.py --threads N`` measures it).
     """
 
-    rho_px: float = 100.0
-    min_confidence: float = 0.0
+    rho_px: float = field(default=100.0, metadata=bounds(0.0, lo_open=True))
+    min_confidence: float = field(default=0.0, metadata=bounds(0.0, 1.0, hi_open=True))
     fit_joints: tuple[str, ...] | None = None
-    shape_mode: str = "shared"
+    shape_mode: Literal["shared", "per_frame"] = "shared"
     optimize_shape: bool = True
-    joint_limit_weight: float = 1.0e4
-    camera_iterations: int = 30
-    rigid_rotation_weight: float = 1000.0
-    retry_factor: float = 3.0
-    hypothesis_steps: int = 1
-    anneal: tuple[AnnealStep, ...] = field(default=DEFAULT_ANNEAL)
-    shape_iterations: int = 10
-    flip_threshold: float = 0.4
-    lbfgs_history: int = 20
-    fit_resolution: str = "low"
-    default_depth_m: float = 3.0
-    poor_fit_px: float = 25.0
-    torch_threads: int | None = 1
+    joint_limit_weight: float = field(default=1.0e4, metadata=bounds(0.0, lo_open=True))
+    camera_iterations: int = field(default=30, metadata=bounds(1))
+    rigid_rotation_weight: float = field(default=1000.0, metadata=bounds(0.0))
+    retry_factor: float = field(default=3.0, metadata=bounds(1.0))
+    hypothesis_steps: int = field(default=1, metadata=bounds(1))
+    anneal: tuple[AnnealStep, ...] = DEFAULT_ANNEAL
+    shape_iterations: int = field(default=10, metadata=bounds(1))
+    flip_threshold: float = field(default=0.4, metadata=bounds(0.0))
+    lbfgs_history: int = field(default=20, metadata=bounds(1))
+    fit_resolution: Literal["low", "full"] = "low"
+    default_depth_m: float = field(default=3.0, metadata=bounds(0.0, lo_open=True))
+    poor_fit_px: float = field(default=25.0, metadata=bounds(0.0, lo_open=True))
+    torch_threads: int | None = field(default=1, metadata=bounds(1))
 
     def __post_init__(self) -> None:
-        if not self.rho_px > 0:
-            raise ValueError(f"Stage1Config.rho_px: expected > 0, got {self.rho_px}")
-        if not 0.0 <= self.min_confidence < 1.0:
-            raise ValueError(f"Stage1Config.min_confidence: expected in [0, 1), got {self.min_confidence}")
-        if self.shape_mode not in _SHAPE_MODES:
-            raise ValueError(f"Stage1Config.shape_mode: expected one of {_SHAPE_MODES}, got {self.shape_mode!r}")
+        super().__post_init__()
         if not self.anneal:
-            raise ValueError("Stage1Config.anneal: expected at least one AnnealStep, got none")
-        if any(not isinstance(s, AnnealStep) for s in self.anneal):
-            raise TypeError("Stage1Config.anneal: expected a tuple of AnnealStep")
-        if self.fit_resolution not in ("low", "full"):
-            raise ValueError(f"Stage1Config.fit_resolution: expected 'low' or 'full', got {self.fit_resolution!r}")
-        if not self.rigid_rotation_weight >= 0:
-            raise ValueError(f"Stage1Config.rigid_rotation_weight: expected >= 0, got {self.rigid_rotation_weight}")
-        if not self.retry_factor >= 1:
-            raise ValueError(f"Stage1Config.retry_factor: expected >= 1, got {self.retry_factor}")
-        positive = ("joint_limit_weight", "default_depth_m", "poor_fit_px")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"Stage1Config.{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("camera_iterations", "shape_iterations", "lbfgs_history", "hypothesis_steps"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"Stage1Config.{name}: expected a positive integer, got {getattr(self, name)}")
-        if self.torch_threads is not None and (int(self.torch_threads) != self.torch_threads
-                                               or self.torch_threads < 1):
-            raise ValueError(f"Stage1Config.torch_threads: expected None or a positive integer, got {self.torch_threads}")
-        if not self.flip_threshold >= 0:
-            raise ValueError(f"Stage1Config.flip_threshold: expected >= 0, got {self.flip_threshold}")
+            raise self.field_error("anneal", "expected at least one AnnealStep, got none")

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
@@ -51,6 +51,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from mcd.camera import project_points, world_to_camera_points
+from mcd.config import DictConfig, bounds
 from mcd.geometry.cluster import dbscan
 from mcd.geometry.mesh import check_mesh
 from mcd.geometry.nearest import NearestResult, PointIndex, ScenePoints
@@ -77,7 +78,7 @@ _NEAREST_KINDS = ("surface", "vertices")
 
 
 @dataclass(frozen=True)
-class RaycastConfig:
+class RaycastConfig(DictConfig):
     """Raycast contact estimation settings (metres).
 
     contact_threshold: body vertices with contact probability >= this are contacts (paper, POSA: 0.5).
@@ -111,27 +112,15 @@ class RaycastConfig:
         itself (its own faces); the constant ``RAYCAST_BODY_LAYER_TOL``.
     """
 
-    contact_threshold: float = 0.5
-    dbscan_eps: float = 0.1
-    dbscan_density: float = 0.25
-    min_points_floor: int = 3
-    min_cluster_fraction: float = 0.1
-    sequence_ratio_tolerance: float = 0.1
-    sequence_reject_tolerance: float = 0.2
-    depth_ratio_tolerance: float = 0.05
-    layer_tolerance: float = RAYCAST_BODY_LAYER_TOL
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.contact_threshold <= 1.0:
-            raise ValueError(f"RaycastConfig.contact_threshold: expected in (0, 1], got {self.contact_threshold}")
-        for name in ("dbscan_eps", "dbscan_density", "sequence_ratio_tolerance", "sequence_reject_tolerance",
-                     "depth_ratio_tolerance", "layer_tolerance"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"RaycastConfig.{name}: expected > 0, got {getattr(self, name)}")
-        if not 0.0 <= self.min_cluster_fraction <= 1.0:
-            raise ValueError(f"RaycastConfig.min_cluster_fraction: expected in [0, 1], got {self.min_cluster_fraction}")
-        if int(self.min_points_floor) != self.min_points_floor or self.min_points_floor < 1:
-            raise ValueError(f"RaycastConfig.min_points_floor: expected an integer >= 1, got {self.min_points_floor}")
+    contact_threshold: float = field(default=0.5, metadata=bounds(0.0, 1.0, lo_open=True))
+    dbscan_eps: float = field(default=0.1, metadata=bounds(0.0, lo_open=True))
+    dbscan_density: float = field(default=0.25, metadata=bounds(0.0, lo_open=True))
+    min_points_floor: int = field(default=3, metadata=bounds(1))
+    min_cluster_fraction: float = field(default=0.1, metadata=bounds(0.0, 1.0))
+    sequence_ratio_tolerance: float = field(default=0.1, metadata=bounds(0.0, lo_open=True))
+    sequence_reject_tolerance: float = field(default=0.2, metadata=bounds(0.0, lo_open=True))
+    depth_ratio_tolerance: float = field(default=0.05, metadata=bounds(0.0, lo_open=True))
+    layer_tolerance: float = field(default=RAYCAST_BODY_LAYER_TOL, metadata=bounds(0.0, lo_open=True))
 
 
 @dataclass

@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
-from mcd.config import DictConfig
+from mcd.config import DictConfig, bounds
 from mcd.energy.weights import EnergyWeights
 from mcd.stages.raycast_contacts import RaycastConfig
 
@@ -63,56 +64,34 @@ class Stage2Config(DictConfig):
 
     raycast: RaycastConfig = field(default_factory=RaycastConfig)
     energy: EnergyWeights = field(default_factory=EnergyWeights)
-    rigid_pen_weight: float = 1.0e6
-    rigid_sdf_voxel_m: float = 0.03
-    rigid_sdf_margin_m: float = 0.1
-    transl_iterations: int = 100
-    transl_lr: float = 0.1
-    full_iterations: int = 100
-    full_lr: float = 1e-3
-    shape_lr: float = 3e-3
-    lr_milestones: tuple[float, ...] = (0.5, 0.75)
-    lr_gamma: float = 0.3
+    rigid_pen_weight: float = field(default=1.0e6, metadata=bounds(0.0))
+    rigid_sdf_voxel_m: float = field(default=0.03, metadata=bounds(0.0, lo_open=True))
+    rigid_sdf_margin_m: float = field(default=0.1, metadata=bounds(0.0))
+    transl_iterations: int = field(default=100, metadata=bounds(0))
+    transl_lr: float = field(default=0.1, metadata=bounds(0.0, lo_open=True))
+    full_iterations: int = field(default=100, metadata=bounds(0))
+    full_lr: float = field(default=1e-3, metadata=bounds(0.0, lo_open=True))
+    shape_lr: float = field(default=3e-3, metadata=bounds(0.0, lo_open=True))
+    lr_milestones: tuple[float, ...] = field(default=(0.5, 0.75), metadata=bounds(0.0, 1.0, lo_open=True, hi_open=True))
+    lr_gamma: float = field(default=0.3, metadata=bounds(0.0, lo_open=True))
     optimize_shape: bool = True
     rescale: bool = True
-    rescale_frames: int = 8
-    rescale_iterations: int = 60
-    rescale_lr: float = 0.03
-    rescale_tolerance: float = 0.05
+    rescale_frames: int = field(default=8, metadata=bounds(1))
+    rescale_iterations: int = field(default=60, metadata=bounds(1))
+    rescale_lr: float = field(default=0.03, metadata=bounds(0.0, lo_open=True))
+    rescale_tolerance: float = field(default=0.05, metadata=bounds(0.0, lo_open=True))
     rescale_range: tuple[float, float] = (0.7, 1.4)
-    outlier_window: int = 2
-    outlier_distance: float = 0.15
+    outlier_window: int = field(default=2, metadata=bounds(1))
+    outlier_distance: float = field(default=0.15, metadata=bounds(0.0, lo_open=True))
     pose_joints: tuple[str, ...] | None = None
-    nearest: str = "surface"
-    nearest_every: int = 5
-    chunk_frames: int = 64
-    fit_resolution: str | None = "low"
+    nearest: Literal["surface", "vertices"] = "surface"
+    nearest_every: int = field(default=5, metadata=bounds(1))
+    chunk_frames: int = field(default=64, metadata=bounds(1))
+    fit_resolution: Literal["low", "full"] | None = "low"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.raycast, RaycastConfig):
-            raise TypeError(f"Stage2Config.raycast: expected a RaycastConfig, got {type(self.raycast).__name__}")
-        if not isinstance(self.energy, EnergyWeights):
-            raise TypeError(f"Stage2Config.energy: expected an EnergyWeights, got {type(self.energy).__name__}")
-        for name in ("transl_lr", "full_lr", "shape_lr", "lr_gamma", "rescale_lr",
-                     "outlier_distance", "rescale_tolerance", "rigid_sdf_voxel_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"Stage2Config.{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("rigid_pen_weight", "rigid_sdf_margin_m"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"Stage2Config.{name}: expected >= 0, got {getattr(self, name)}")
-        for name in ("transl_iterations", "full_iterations"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
-                raise ValueError(f"Stage2Config.{name}: expected an integer >= 0, got {getattr(self, name)}")
-        for name in ("nearest_every", "chunk_frames", "rescale_frames", "rescale_iterations", "outlier_window"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"Stage2Config.{name}: expected an integer >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.rescale_range[0] <= 1.0 <= self.rescale_range[1]:
-            raise ValueError(f"Stage2Config.rescale_range: expected (low, high) with 0 < low <= 1 <= high, got "
-                             f"{self.rescale_range}")
-        if any(not 0.0 < m < 1.0 for m in self.lr_milestones):
-            raise ValueError(f"Stage2Config.lr_milestones: expected fractions in (0, 1), got {self.lr_milestones}")
-        if self.nearest not in ("surface", "vertices"):
-            raise ValueError(f"Stage2Config.nearest: expected 'surface' or 'vertices', got {self.nearest!r}")
-        if self.fit_resolution not in (None, "low", "full"):
-            raise ValueError(
-                f"Stage2Config.fit_resolution: expected None, 'low' or 'full', got {self.fit_resolution!r}")
+        super().__post_init__()
+        low, high = self.rescale_range
+        if not 0.0 < low <= 1.0 <= high:
+            raise self.field_error("rescale_range", f"expected (low, high) with 0 < low <= 1 <= high, got "
+                                                    f"{self.rescale_range}")

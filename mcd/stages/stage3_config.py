@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
-from mcd.config import DictConfig
+from mcd.config import DictConfig, bounds
 from mcd.energy.weights import EnergyWeights
 
 __all__ = ["Stage3Config"]
@@ -68,54 +69,30 @@ class Stage3Config(DictConfig):
     """
 
     energy: EnergyWeights = field(default_factory=EnergyWeights)
-    iterations: int = 30
-    lr: float = 5e-4
-    lr_step: int = 15
-    lr_gamma: float = 0.5
-    arap_every: int = 10
+    iterations: int = field(default=30, metadata=bounds(0))
+    lr: float = field(default=5e-4, metadata=bounds(0.0, lo_open=True))
+    lr_step: int = field(default=15, metadata=bounds(1))
+    lr_gamma: float = field(default=0.5, metadata=bounds(0.0, lo_open=True))
+    arap_every: int = field(default=10, metadata=bounds(1))
     final_arap: bool = True
-    arap_iterations: int = 10
-    arap_tol: float = 1e-3
-    arap_min_weight: float = 1e-4
-    k_ring: int = 3
-    support_distance: float = 0.01
-    movable_radius: float = 0.1
-    normal_dot_max: float = -0.8
-    collision_margin: float = 0.0
-    control_offset: float = 1e-3
-    control_target: str = "normal"
-    min_controls: int = 2
-    pen_weight: float = 10.0
-    pen_rho: float = 0.05
-    pen_radius: float = 0.1
-    near_slack: float = 0.05
-    nearest_every: int = 5
+    arap_iterations: int = field(default=10, metadata=bounds(1))
+    arap_tol: float = field(default=1e-3, metadata=bounds(0.0))
+    arap_min_weight: float = field(default=1e-4, metadata=bounds(0.0))
+    k_ring: int = field(default=3, metadata=bounds(0))
+    support_distance: float = field(default=0.01, metadata=bounds(0.0))
+    movable_radius: float = field(default=0.1, metadata=bounds(0.0, lo_open=True))
+    normal_dot_max: float = field(default=-0.8, metadata=bounds(-1.0, 1.0))
+    collision_margin: float = field(default=0.0, metadata=bounds(0.0))
+    control_offset: float = field(default=1e-3, metadata=bounds(0.0))
+    control_target: Literal["normal", "body_vertex"] = "normal"
+    min_controls: int = field(default=2, metadata=bounds(0))
+    pen_weight: float = field(default=10.0, metadata=bounds(0.0))
+    pen_rho: float = field(default=0.05, metadata=bounds(0.0, lo_open=True))
+    pen_radius: float = field(default=0.1, metadata=bounds(0.0, lo_open=True))
+    near_slack: float = field(default=0.05, metadata=bounds(0.0))
+    nearest_every: int = field(default=5, metadata=bounds(1))
     obs_on_deformed: bool = True
     optimize_shape: bool = False
-    shape_lr: float = 1e-3
-    chunk_frames: int = 64
-    solver_cache: int = 16
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.energy, EnergyWeights):
-            raise TypeError(f"Stage3Config.energy: expected an EnergyWeights, got {type(self.energy).__name__}")
-        for name in ("iterations", "k_ring", "min_controls"):
-            v = getattr(self, name)
-            if int(v) != v or v < 0:
-                raise ValueError(f"Stage3Config.{name}: expected an integer >= 0, got {v}")
-        for name in ("lr_step", "arap_every", "arap_iterations", "nearest_every", "chunk_frames", "solver_cache"):
-            v = getattr(self, name)
-            if int(v) != v or v < 1:
-                raise ValueError(f"Stage3Config.{name}: expected an integer >= 1, got {v}")
-        for name in ("lr", "lr_gamma", "movable_radius", "pen_rho", "pen_radius", "shape_lr"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"Stage3Config.{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("pen_weight", "near_slack", "collision_margin", "control_offset", "arap_min_weight", "arap_tol",
-                     "support_distance"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"Stage3Config.{name}: expected >= 0, got {getattr(self, name)}")
-        if not -1.0 <= self.normal_dot_max <= 1.0:
-            raise ValueError(f"Stage3Config.normal_dot_max: expected a cosine in [-1, 1], got {self.normal_dot_max}")
-        if self.control_target not in ("normal", "body_vertex"):
-            raise ValueError(
-                f"Stage3Config.control_target: expected 'normal' or 'body_vertex', got {self.control_target!r}")
+    shape_lr: float = field(default=1e-3, metadata=bounds(0.0, lo_open=True))
+    chunk_frames: int = field(default=64, metadata=bounds(1))
+    solver_cache: int = field(default=16, metadata=bounds(1))
