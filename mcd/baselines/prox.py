@@ -42,7 +42,7 @@ from mcd.body.transfer import transfer_vertex_labels
 from mcd.geometry import vertex_normals
 from mcd.geometry.nearest import ScenePoints
 from mcd.io.structures import SceneMesh
-from mcd.stages.inputs import check_sequence_inputs, confident_keypoints
+from mcd.stages.inputs import check_model_and_params, check_sequence_inputs, confident_keypoints
 from mcd.stages.report import FrameReport
 from mcd.energy.contact import contact_term as contact_term_mean
 from mcd.energy.penetration import sdf_penetration_term
@@ -369,9 +369,6 @@ def run_prox(
     cfg = ProxConfig() if config is None else config
     if not isinstance(cfg, ProxConfig):
         raise TypeError(f"config: expected a ProxConfig, got {type(cfg).__name__}")
-    if not isinstance(body_model, BodyModel):
-        raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
-    if not isinstance(stage1_params, BodyParams):
-        raise TypeError(f"stage1_params: expected BodyParams, got {type(stage1_params).__name__}")
+    check_model_and_params(body_model, stage1_params)  # before the contact sets use them
     sets = prox_contact_sets(body_model, stage1_params.batch_size, cfg.contact_parts)
     return fit_baseline(stage1_params, keypoints, scene_cam, K, dist, body_model, sets, cfg, scene)

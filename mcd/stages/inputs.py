@@ -12,7 +12,8 @@ import torch
 from mcd.body.base import BodyModel, BodyParams
 from mcd.io.structures import SceneMesh
 
-__all__ = ["SequenceInputs", "as_tensor", "check_contact_probs", "check_sequence_inputs", "confident_keypoints"]
+__all__ = ["SequenceInputs", "as_tensor", "check_contact_probs", "check_model_and_params", "check_sequence_inputs",
+           "confident_keypoints"]
 
 def as_tensor(x, name: str, dtype=None) -> torch.Tensor:
     """A detached tensor of ``x`` (torch.Tensor or numpy.ndarray), converted to ``dtype`` when given."""
@@ -36,6 +37,14 @@ class SequenceInputs:
     dist: torch.Tensor | None
 
 
+def check_model_and_params(body_model, params, params_name: str = "stage1_params") -> None:
+    """TypeError unless ``body_model`` is a BodyModel and ``params`` (named ``params_name``) BodyParams."""
+    if not isinstance(body_model, BodyModel):
+        raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
+    if not isinstance(params, BodyParams):
+        raise TypeError(f"{params_name}: expected BodyParams, got {type(params).__name__}")
+
+
 def check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model,
                           params_name: str = "stage1_params") -> SequenceInputs:
     """Types, shapes and finiteness of the inputs every sequence fit takes.
@@ -44,10 +53,7 @@ def check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_mod
     keypoints: (T, 25, 3) BODY_25 (u, v, confidence); scene_cam: a SceneMesh; K: (3, 3); dist: (5,)
     or None; body_model: a BodyModel.
     """
-    if not isinstance(body_model, BodyModel):
-        raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
-    if not isinstance(stage1_params, BodyParams):
-        raise TypeError(f"{params_name}: expected BodyParams, got {type(stage1_params).__name__}")
+    check_model_and_params(body_model, stage1_params, params_name)
     if not isinstance(scene_cam, SceneMesh):
         raise TypeError(f"scene_cam: expected a SceneMesh (camera frame), got {type(scene_cam).__name__}")
     T = stage1_params.batch_size
