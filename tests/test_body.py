@@ -152,6 +152,26 @@ def test_transfer_vertex_labels_between_resolutions():
         transfer_vertex_labels(np.zeros(5), full, low)
 
 
+def test_one_row_rest_skeleton_broadcasts_bitwise():
+    """A one-row rest skeleton broadcast by Anny's kinematics gives the bone transforms and poses of
+    the skeleton expanded to the batch bit for bit (AnnyBody passes one row when it needs no gradient)."""
+    import roma
+    from anny.utils.kinematics import forward_kinematic
+
+    model = load_body_model("anny", "low")
+    a = model.anny
+    gen = torch.Generator().manual_seed(5)
+    B, J = 6, len(model.joint_names)
+    rest = model._rest_of(torch.rand(1, model.shape_dim, generator=gen))["rest_bone_poses"]
+    deltas = torch.eye(4).repeat(B, J, 1, 1)
+    deltas[:, 1:, :3, :3] = roma.rotvec_to_rotmat(0.3 * torch.randn(B, J - 1, 3, generator=gen))
+    ref = a.get_bone_transforms(deltas, rest.expand(B, -1, -1, -1), pose_parameterization="local-ref")
+    got = forward_kinematic((a.kinematic_chain_levels, a.kinematic_chain_indices), rest, deltas, "local-ref",
+                            a.reference_bone_orientations)
+    for g, r in zip(got, ref):
+        assert g.shape == r.shape and torch.equal(g, r)
+
+
 def test_rest_geometry_shared_across_rows_matches_per_row():
     """Rows that share a shape reuse one rest geometry: outputs and gradients equal a per-row forward."""
     model = load_body_model("anny", "low").double()

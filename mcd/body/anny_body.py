@@ -89,10 +89,26 @@ def _transfer_regressor(weights: torch.Tensor, source_rest: torch.Tensor, target
     return out
 
 
+def _cache_skinning_kernels() -> None:
+    """Keep one Warp skinning kernel per dtype set (process-wide, idempotent).
+
+    Anny's Warp skinning builds a new kernel object on every call, and Warp generates and hashes its
+    code each time (about 1 ms, several per fit iteration); the kernel depends only on its
+    arguments, all dtypes and a bone count, so a cached one computes the same.
+    """
+    try:
+        from anny.skinning import warp_skinning
+    except ImportError:  # no Warp: Anny skins with torch, nothing to cache
+        return
+    if not hasattr(warp_skinning.get_kernel, "cache_info"):
+        warp_skinning.get_kernel = functools.lru_cache(maxsize=None)(warp_skinning.get_kernel)
+
+
 @functools.lru_cache(maxsize=None)
 def _anny_module(topology: str):
     import anny
 
+    _cache_skinning_kernels()
     return anny.Anny(topology=topology).to(torch.float32)
 
 
@@ -185,7 +201,9 @@ class AnnyBody(BodyModel):
             self.anny._get_phenotype_blendshape_coefficients(phenotypes, local_changes, facial_actions))
 
     def _rest_geometry(self, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Rest vertices (B, V, 3) and rest bone poses (B, J, 4, 4) of (B, S) shapes.
+        """Rest vertices (B, V, 3) and rest bone poses (B, J, 4, 4) of (B, S) shapes; the bone poses
+        are one row (1, J, 4, 4) when all rows share it and it needs no gradient (the kinematics
+        broadcast it, computing its constant parts once instead of per row).
 
         The rest geometry depends on the shape alone and is a large part of a forward and backward
         pass, and the rows of a batch usually share one shape (a sequence's frames). It is computed
@@ -214,17 +232,23 @@ class AnnyBody(BodyModel):
         vertices, bone_poses = rest["rest_vertices"], rest["rest_bone_poses"]
         if inverse is not None:
             return vertices[inverse], bone_poses[inverse]
+        if len(unique) == 1 and not bone_poses.requires_grad:
+            return vertices.expand(B, -1, -1), bone_poses
         return vertices.expand(B, -1, -1), bone_poses.expand(B, -1, -1, -1)
 
     def _forward(self, params: BodyParams) -> BodyOutput:
+        from anny.utils.kinematics import forward_kinematic
+
         B = params.batch_size
         dt = self.dtype
         deltas = torch.eye(4, dtype=dt).repeat(B, len(self.joint_names), 1, 1)
         deltas[:, 1:, :3, :3] = roma.rotvec_to_rotmat(params.pose.to(dt))
         rest_vertices, rest_bone_poses = self._rest_geometry(params.shape)
-        # Anny's own forward pass (RiggedModelWithLinearBlendShapes.forward) from the rest geometry on.
-        transforms, bone_poses = self.anny.get_bone_transforms(deltas, rest_bone_poses,
-                                                               pose_parameterization="local-ref")
+        # Anny's own forward pass (RiggedModelWithLinearBlendShapes.forward) from the rest geometry on;
+        # its kinematics broadcast a one-row rest skeleton over the batch.
+        a = self.anny
+        transforms, bone_poses = forward_kinematic((a.kinematic_chain_levels, a.kinematic_chain_indices),
+                                                   rest_bone_poses, deltas, "local-ref", a.reference_bone_orientations)
         posed = self.anny.get_skinned_vertices(rest_vertices, transforms)
         R = roma.rotvec_to_rotmat(params.global_orient.to(dt))
         t = params.transl.to(dt)[:, None]
