@@ -6,8 +6,11 @@ drifts distorts both alike. Reported per code: the medians over runs and sequenc
 process-CPU seconds per frame (CPU time is what a shared machine distorts least), of Stage 1 alone and
 of the whole method (model loading excluded), and the new / old ratios.
 
-Run (not part of ``make bench``, it needs the other checkout): .venv/bin/python benchmarks/speed_against.py --old-code PATH DATASET SEQ [SEQ ...] [--repeats 2]
-[--json out.json] (PATH: a checkout of the code to compare with, put first on PYTHONPATH of its runs).
+Run (not part of ``make bench``: it needs the other checkout)::
+
+    .venv/bin/python benchmarks/speed_against.py --old-code PATH DATASET SEQ [SEQ ...] [--repeats 2] [--json out.json]
+
+PATH: a checkout of the code to compare with, put first on PYTHONPATH of its runs.
 """
 from __future__ import annotations
 
