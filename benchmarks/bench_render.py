@@ -29,7 +29,9 @@ def bench_render(frames: int, width: int, height: int, backend: str) -> dict:
 
     from mcd.body import PART_NAMES, load_body_model
     from synth.config import CameraConfig, RenderConfig
-    from synth.render import Renderer, body_facing_direction, sample_appearance, sample_camera
+    from synth.appearance import sample_appearance
+    from synth.cameras import body_facing_direction, sample_camera
+    from synth.render import Renderer
     from synth.scenes import build_scene, default_recipe
 
     rng = np.random.default_rng(0)

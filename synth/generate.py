@@ -174,7 +174,7 @@ def _choose_camera(cfg, gt, facing, renderer_for, rng):
     """
     import numpy as np
 
-    from synth.render import sample_camera
+    from synth.cameras import sample_camera
 
     lo, hi = _room_bounds(renderer_for.build.recipe.room)
     mid = gt.vertices.shape[0] // 2
@@ -307,7 +307,7 @@ def _attempt_sequence(cfg: GeneratorConfig, plan: SequencePlan, model, attempt: 
     from mcd.io.structures import FrameInputs, Sequence
     from synth.detectors import degrade_mask, detect_keypoints
     from synth.motion import MotionAnchor, make_motion
-    from synth.render import sample_appearance
+    from synth.appearance import sample_appearance
 
     rng = _streams(cfg.seed, plan.index, attempt)
     build = _build_scene(cfg, plan, rng["scene"])

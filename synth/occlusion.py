@@ -1,6 +1,6 @@
 """Occluders placed between the camera and the person to hide a requested fraction.
 
-An occluder is one upright box (:class:`synth.render.OccluderBox`) standing on the
+An occluder is one upright box (:class:`synth.appearance.OccluderBox`) standing on the
 floor, aligned with the camera's horizontal viewing direction and entirely closer
 to the camera than every body vertex of the sequence. It enters the view from one
 side: ``"left"``/``"right"`` (a tall panel whose inner vertical edge is placed) or
@@ -28,7 +28,7 @@ import numpy as np
 
 from mcd.camera import pixels_to_rays
 from mcd.io.structures import CameraInfo
-from synth.render import OccluderBox
+from synth.appearance import OccluderBox
 
 __all__ = [
     "OcclusionPlan",

@@ -1,4 +1,5 @@
-"""Offscreen rendering of a body on a (deforming) scene with pyrender.
+"""Offscreen rendering of a body on a (deforming) scene with pyrender (colours and lights:
+:mod:`synth.appearance`; cameras: :mod:`synth.cameras`).
 
 One :class:`Renderer` per sequence holds one GL context and one pyrender scene;
 per frame only the vertex buffers of the body and the scene are rewritten
@@ -17,7 +18,7 @@ Per frame (:meth:`Renderer.render`) three passes run:
 
 Depth is the z coordinate in the OpenCV camera frame (metres, float32), 0 where
 nothing was drawn. Rendering is pinhole: cameras from :func:`sample_camera`
-carry ``dist = 0`` (no distortion remap is implemented).
+(:mod:`synth.cameras`) carry ``dist = 0`` (no distortion remap is implemented).
 
 pyrender 0.1.45 traps, all avoided here: the camera is always an
 explicit ``IntrinsicsCamera`` and the pyrender scene holds no lights (so no shadow
@@ -38,41 +39,28 @@ from __future__ import annotations
 import math
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 import numpy as np  # noqa: E402
 import scipy.sparse  # noqa: E402
 
-from mcd.camera import (  # noqa: E402
-    intrinsics_from_fov,
-    opencv_to_opengl_camera_pose,
-    opencv_to_pyrender_intrinsics,
-    project_points,
-    world_to_camera_points,
-)
+from mcd.camera import opencv_to_opengl_camera_pose, opencv_to_pyrender_intrinsics  # noqa: E402
 from mcd.geometry.mesh import face_normals  # noqa: E402
 from mcd.io.structures import CameraInfo, SceneMesh  # noqa: E402
-from synth.config import CameraConfig, RenderConfig  # noqa: E402
+from synth.appearance import Appearance, Light, OccluderBox  # noqa: E402
 from synth.scenes.recipes import OCCLUDER_SIZES  # noqa: E402
 
 __all__ = [
-    "Appearance",
     "LABEL_NONE",
     "LABEL_PERSON",
     "LABEL_PLACED_OCCLUDER",
     "LABEL_SCENE",
     "LABEL_SCENE_OCCLUDER",
-    "Light",
     "SCENE_OCCLUDER_LABELS",
-    "OccluderBox",
     "RenderedFrame",
     "Renderer",
-    "body_facing_direction",
-    "look_at_world_to_camera",
-    "sample_appearance",
-    "sample_camera",
 ]
 
 _BACKENDS = ("osmesa", "egl")
@@ -100,272 +88,6 @@ def _pyrender(backend: str):
     import pyrender
 
     return pyrender
-
-
-# ----------------------------------------------------------------------------- cameras
-def look_at_world_to_camera(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """OpenCV extrinsic (4, 4) world -> camera of a camera at ``eye`` looking at ``target``.
-
-    eye, target, up: (3,) world coordinates (metres). The image x axis is horizontal
-    (perpendicular to ``up``) and the image y axis points down.
-    """
-    eye, target, up = (np.asarray(a, dtype=np.float64).reshape(3) for a in (eye, target, up))
-    z = target - eye
-    if np.linalg.norm(z) < 1e-9:
-        raise ValueError("look_at_world_to_camera: eye and target coincide")
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-6:
-        raise ValueError("look_at_world_to_camera: viewing direction is parallel to up")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z])
-    T[:3, 3] = -T[:3, :3] @ eye
-    return T
-
-
-def body_facing_direction(keypoints) -> np.ndarray:
-    """(3,) unit horizontal direction a body faces, from BODY_25 3D keypoints (25, 3) world.
-
-    The left-right axis is the mean of shoulder and hip vectors; facing = left x up
-    (z up). Falls back to +x when the body's left-right axis is vertical.
-    """
-    k = np.asarray(keypoints, dtype=np.float64)
-    if k.shape != (25, 3):
-        raise ValueError(f"keypoints: expected shape (25, 3), got {k.shape}")
-    # BODY_25: 2 right shoulder, 5 left shoulder, 9 right hip, 12 left hip.
-    left = (k[5] - k[2]) + (k[12] - k[9])
-    left[2] = 0.0
-    n = np.linalg.norm(left)
-    if n < 1e-6:
-        return np.array([1.0, 0.0, 0.0])
-    return np.cross(left / n, [0.0, 0.0, 1.0])
-
-
-def sample_camera(
-    rng: np.random.Generator,
-    body_vertices,
-    cfg: CameraConfig,
-    width: int,
-    height: int,
-    facing=None,
-) -> CameraInfo:
-    """Sample a static camera looking at a body sequence.
-
-    body_vertices: (T, V, 3) or (V, 3) world body vertices (all frames are framed).
-    facing: (3,) horizontal direction the body faces; azimuths are sampled in
-    ``cfg.azimuth_deg`` around it (uniform over the circle when None).
-    The camera stands ``cfg.distance`` (m, to the body's bounding-box centre) away at
-    world height ``cfg.height`` (floor at z = 0), with vertical field of view
-    ``cfg.fov_deg``; draws repeat until at least ``cfg.min_in_view`` of the vertices
-    of every frame project into the image. Returns a pinhole CameraInfo (dist = 0).
-    """
-    v = np.asarray(body_vertices, dtype=np.float64)
-    if v.ndim == 2:
-        v = v[None]
-    if v.ndim != 3 or v.shape[-1] != 3 or v.shape[1] == 0:
-        raise ValueError(f"body_vertices: expected shape (T, V, 3) or (V, 3), got {np.shape(body_vertices)}")
-    lo, hi = v.reshape(-1, 3).min(0), v.reshape(-1, 3).max(0)
-    target = 0.5 * (lo + hi)
-    base = 0.0
-    if facing is not None:
-        f = np.asarray(facing, dtype=np.float64).reshape(3)
-        base = math.atan2(f[1], f[0])
-    best, best_score = None, -1.0
-    for _ in range(cfg.max_tries):
-        if facing is None:
-            az = rng.uniform(-math.pi, math.pi)
-        else:
-            az = base + math.radians(rng.uniform(*cfg.azimuth_deg))
-        dist = rng.uniform(*cfg.distance)
-        cam_z = rng.uniform(*cfg.height)
-        dz = cam_z - target[2]
-        horiz = math.sqrt(max(dist * dist - dz * dz, 0.25))
-        eye = target + np.array([horiz * math.cos(az), horiz * math.sin(az), 0.0])
-        eye[2] = cam_z
-        K = intrinsics_from_fov(width, height, rng.uniform(*cfg.fov_deg), axis="vertical")
-        T = look_at_world_to_camera(eye, target)
-        cam = world_to_camera_points(v, T)
-        uv = project_points(cam, K)
-        inside = (cam[..., 2] > 0.1) & (uv[..., 0] >= -0.5) & (uv[..., 0] <= width - 0.5) \
-            & (uv[..., 1] >= -0.5) & (uv[..., 1] <= height - 0.5)
-        score = float(inside.mean(axis=1).min())
-        if score > best_score:
-            best, best_score = (K, T), score
-        if score >= cfg.min_in_view:
-            break
-    if best_score < cfg.min_in_view:
-        raise ValueError(
-            f"sample_camera: no camera in {cfg.max_tries} draws keeps {cfg.min_in_view:.0%} of the body "
-            f"in view (best {best_score:.1%}); widen camera.distance or camera.fov_deg"
-        )
-    K, T = best
-    return CameraInfo(K=K, dist=np.zeros(5), world_to_camera=T, width=int(width), height=int(height))
-
-
-# ----------------------------------------------------------------------------- appearance
-@dataclass
-class Light:
-    """A directional light. direction: (3,) unit world vector the light travels along;
-    color: (3,) RGB in [0, 1]; intensity: pyrender units (lux-like)."""
-
-    direction: np.ndarray
-    color: np.ndarray
-    intensity: float
-
-
-@dataclass
-class Appearance:
-    """Colours (RGB in [0, 1]) and lighting of one sequence.
-
-    skin, top, bottom, shoes: (3,) body colours; long_sleeves / long_trousers / barefoot
-    choose which body parts show skin. label_colors: scene class name -> (3,).
-    background: (3,); ambient: ambient irradiance; lights: directional lights.
-    """
-
-    skin: np.ndarray
-    top: np.ndarray
-    bottom: np.ndarray
-    shoes: np.ndarray
-    long_sleeves: bool
-    long_trousers: bool
-    barefoot: bool
-    label_colors: dict[str, np.ndarray]
-    background: np.ndarray
-    ambient: float
-    lights: list[Light] = field(default_factory=list)
-
-    def body_vertex_colors(self, part_labels, part_names) -> np.ndarray:
-        """(V, 3) per-vertex colours from body part labels (V,) indexing ``part_names``."""
-        labels = np.asarray(part_labels)
-        colour_of = {}
-        for name in part_names:
-            if name.startswith(("head", "hand")):
-                colour_of[name] = self.skin
-            elif name.startswith("arm"):
-                colour_of[name] = self.top if self.long_sleeves else self.skin
-            elif name.startswith(("torso", "back")):
-                colour_of[name] = self.top
-            elif name.startswith(("gluteus", "thigh")):
-                colour_of[name] = self.bottom
-            elif name.startswith("lower_leg"):
-                colour_of[name] = self.bottom if self.long_trousers else self.skin
-            elif name.startswith(("foot", "sole")):
-                colour_of[name] = self.skin if self.barefoot else self.shoes
-            else:
-                colour_of[name] = self.top
-        table = np.stack([colour_of[n] for n in part_names])
-        if labels.min() < 0 or labels.max() >= len(part_names):
-            raise ValueError(f"part_labels: expected values in [0, {len(part_names)}), "
-                             f"got [{labels.min()}, {labels.max()}]")
-        return table[labels]
-
-    def scene_vertex_colors(self, scene: SceneMesh) -> np.ndarray:
-        """(N, 3) per-vertex colours of a scene mesh from its semantic labels."""
-        table = np.stack([self.label_colors.get(n, np.full(3, 0.6)) for n in scene.label_names])
-        return table[np.asarray(scene.labels)]
-
-    def to_dict(self) -> dict:
-        """JSON-ready summary (stored in the sequence metadata)."""
-        return {
-            "skin": self.skin.tolist(), "top": self.top.tolist(), "bottom": self.bottom.tolist(),
-            "shoes": self.shoes.tolist(), "long_sleeves": self.long_sleeves,
-            "long_trousers": self.long_trousers, "barefoot": self.barefoot,
-            "label_colors": {k: v.tolist() for k, v in self.label_colors.items()},
-            "background": self.background.tolist(), "ambient": self.ambient,
-            "lights": [{"direction": l.direction.tolist(), "color": l.color.tolist(), "intensity": l.intensity}
-                       for l in self.lights],
-        }
-
-
-# Skin tones from light to dark (sRGB / 255), spanning the Fitzpatrick scale.
-_SKIN_TONES = np.array([
-    [255, 224, 196], [241, 194, 167], [224, 172, 138], [198, 134, 98],
-    [161, 102, 70], [120, 74, 48], [85, 52, 36],
-]) / 255.0
-_FABRIC = np.array([
-    [120, 40, 40], [60, 80, 120], [70, 110, 70], [150, 140, 120], [90, 90, 95],
-    [180, 160, 60], [110, 60, 120], [200, 200, 190], [40, 40, 45], [160, 90, 50],
-]) / 255.0
-_WOOD = np.array([[140, 100, 60], [100, 70, 45], [180, 140, 95], [70, 50, 35], [200, 180, 150]]) / 255.0
-_FLOOR = np.array([[150, 120, 90], [120, 120, 120], [180, 170, 150], [90, 70, 55], [200, 200, 200]]) / 255.0
-
-
-def _jitter(rng: np.random.Generator, rgb: np.ndarray, amount: float) -> np.ndarray:
-    return np.clip(rgb * rng.uniform(1.0 - amount, 1.0 + amount, size=3), 0.0, 1.0)
-
-
-def _pick(rng: np.random.Generator, palette: np.ndarray, amount: float = 0.12) -> np.ndarray:
-    return _jitter(rng, palette[rng.integers(len(palette))], amount)
-
-
-def _label_palette(name: str) -> np.ndarray:
-    n = name.lower()
-    if "floor" in n or "ground" in n:
-        return _FLOOR
-    if any(k in n for k in ("frame", "leg", "wood", "base", "rigid", "stool", "table")):
-        return _WOOD
-    return _FABRIC
-
-
-def _random_light_direction(rng: np.random.Generator, elevation_deg: tuple[float, float]) -> np.ndarray:
-    az = rng.uniform(-math.pi, math.pi)
-    el = math.radians(rng.uniform(*elevation_deg))
-    # The light travels downward: from the sky position towards the scene.
-    return -np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-
-
-def sample_appearance(rng: np.random.Generator, label_names, cfg: RenderConfig) -> Appearance:
-    """Skin tone, clothing, furniture colours (per scene class in ``label_names``) and lighting."""
-    skin = _jitter(rng, _SKIN_TONES[rng.integers(len(_SKIN_TONES))], 0.06)
-    lights = [
-        Light(_random_light_direction(rng, (35.0, 80.0)), _jitter(rng, np.ones(3), 0.08),
-              float(rng.uniform(*cfg.key_light))),
-        Light(_random_light_direction(rng, (10.0, 50.0)), _jitter(rng, np.ones(3), 0.08),
-              float(rng.uniform(*cfg.fill_light))),
-    ]
-    return Appearance(
-        skin=skin,
-        top=_pick(rng, _FABRIC, 0.2),
-        bottom=_pick(rng, _FABRIC, 0.2),
-        shoes=_pick(rng, _WOOD[[1, 3]], 0.2),
-        long_sleeves=bool(rng.random() < 0.5),
-        long_trousers=bool(rng.random() < 0.6),
-        barefoot=bool(rng.random() < 0.3),
-        label_colors={n: _pick(rng, _label_palette(n)) for n in label_names},
-        background=_pick(rng, _FLOOR, 0.3),
-        ambient=float(rng.uniform(*cfg.ambient)),
-        lights=lights,
-    )
-
-
-# ----------------------------------------------------------------------------- occluders
-@dataclass
-class OccluderBox:
-    """An upright box standing in the world (z up).
-
-    center: (3,) world centre (m); size: (3,) full extents along its local x (right),
-    y (forward) and z (up) axes (m); yaw: rotation about world z (rad) of the local
-    axes; color: (3,) RGB in [0, 1].
-    """
-
-    center: np.ndarray
-    size: np.ndarray
-    yaw: float
-    color: np.ndarray
-
-    def pose(self) -> np.ndarray:
-        """(4, 4) box-to-world transform."""
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        T = np.eye(4)
-        T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-        T[:3, 3] = self.center
-        return T
-
-    def to_dict(self) -> dict:
-        return {"center": np.asarray(self.center).tolist(), "size": np.asarray(self.size).tolist(),
-                "yaw": float(self.yaw), "color": np.asarray(self.color).tolist()}
 
 
 # ----------------------------------------------------------------------------- renderer

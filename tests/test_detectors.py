@@ -15,7 +15,9 @@ from mcd.io.structures import CameraInfo, SceneMesh
 from synth.config import KeypointConfig, MaskConfig, RenderConfig
 from synth.detectors import degrade_mask, detect_keypoints, keypoint_occlusion
 from synth.occlusion import body_occlusion_fraction, plan_occluder, points_occlusion_fraction
-from synth.render import LABEL_PLACED_OCCLUDER, Renderer, look_at_world_to_camera, sample_appearance
+from synth.appearance import sample_appearance
+from synth.cameras import look_at_world_to_camera
+from synth.render import LABEL_PLACED_OCCLUDER, Renderer
 
 W, H = 640, 480
 CAM = CameraInfo(K=intrinsics_from_fov(W, H, 60.0), dist=np.zeros(5),

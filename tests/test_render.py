@@ -11,15 +11,12 @@ import trimesh
 from mcd.camera import intrinsics_from_fov, project_points, world_to_camera_points
 from mcd.io.structures import CameraInfo, SceneMesh
 from synth.config import CameraConfig, RenderConfig
+from synth.appearance import OccluderBox, sample_appearance
+from synth.cameras import body_facing_direction, look_at_world_to_camera, sample_camera
 from synth.render import (
     LABEL_PLACED_OCCLUDER,
     LABEL_SCENE_OCCLUDER,
-    OccluderBox,
     Renderer,
-    body_facing_direction,
-    look_at_world_to_camera,
-    sample_appearance,
-    sample_camera,
 )
 
 W, H = 320, 240
