@@ -19,10 +19,18 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def execute(path: Path, work: Path) -> nbformat.NotebookNode:
     """The notebook at ``path`` executed from the repository root, its outputs under ``work``."""
-    os.environ["MCD_NOTEBOOK_SMALL"] = "1"
-    os.environ["MCD_NOTEBOOK_WORK"] = str(work)
     book = nbformat.read(path, as_version=4)
-    NotebookClient(book, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+    saved = {k: os.environ.get(k) for k in ("MCD_NOTEBOOK_SMALL", "MCD_NOTEBOOK_WORK")}
+    # The kernel inherits this process's environment; the settings are restored after it ran.
+    os.environ.update(MCD_NOTEBOOK_SMALL="1", MCD_NOTEBOOK_WORK=str(work))
+    try:
+        NotebookClient(book, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return book
 
 

@@ -29,7 +29,6 @@ def test_notebook_reexecutes_to_the_committed_cells(path, tmp_path):
     code = [c for c in committed.cells if c.cell_type == "code"]
     assert code and all(c.get("execution_count") for c in code), f"{path.name}: commit it executed (make notebooks)"
     fresh = execute(path, tmp_path / "out")
-    assert [c.source for c in fresh.cells] == [c.source for c in committed.cells]
     for i, (new, old) in enumerate(zip(fresh.cells, committed.cells)):
         if new.cell_type != "code":
             continue

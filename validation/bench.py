@@ -36,7 +36,6 @@ from mcd.pipeline import METHODS, FitConfig
 from validation.evaluate import evaluate
 from validation.fit import fit_dataset, iter_sequence_dirs, load_sequence
 from validation.report import choose_frame, load_method_results, write_report
-from validation.view import write_recording
 
 CONFIG_SECTIONS = ("generator", "fit")
 
@@ -160,6 +159,9 @@ def run_bench(out: str | Path, preset: str | None = "quick", config: str | Path 
     with_gt = [s for s in sequences if s.gt is not None]
     view_path = None
     if with_gt:
+        # Imported here: every mcd command imports this module, and the Rerun SDK takes about a second.
+        from validation.view import write_recording
+
         seq = with_gt[choose_frame(with_gt).sequence]  # the sequence of the report's figures
         log(f"writing the 3D view of {seq.name}")
         view_path = write_recording([seq], {seq.name: {m: r[seq.name] for m, r in results.items() if seq.name in r}},

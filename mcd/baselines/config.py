@@ -97,6 +97,3 @@ class ProxConfig(BaselineConfig):
 
     method: ClassVar[str] = "prox"
     contact_parts: tuple[str, ...] = field(default=PROX_CONTACT_PARTS, metadata=choices(*PART_NAMES))
-
-
-# ----------------------------------------------------------------------------- scene

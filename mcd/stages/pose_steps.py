@@ -76,11 +76,8 @@ class CandidateEnergy:
         kp = self.model(p).keypoints
         return torch.einsum("nij,nkj->nki", self.rotation(x, rows), kp) + ray_depth_to_transl(x[:, 3:6])[:, None]
 
-    def data_term(self, points_cam, rows, weights=None) -> torch.Tensor:
-        kp = self.kp[rows]
-        if weights is not None:
-            kp = torch.cat([kp[..., :2], kp[..., 2:] * weights[rows, :, None]], -1)
-        return reprojection_term(points_cam, kp, self.K, self.dist, rho=self.cfg.rho_px)
+    def data_term(self, points_cam, rows) -> torch.Tensor:
+        return reprojection_term(points_cam, self.kp[rows], self.K, self.dist, rho=self.cfg.rho_px)
 
     def energy(self, x, rows, step: AnnealStep, shared=None) -> torch.Tensor:
         """(b,) energy of rows at a step's weights (a shared shape's prior excluded)."""

@@ -51,7 +51,7 @@ from mcd.energy.penetration import sdf_penetration_term
 from mcd.energy.prior_sum import prior_sum
 from mcd.energy.reprojection import reprojection_term
 from mcd.energy.temporal import temporal_terms, temporal_weights
-from mcd.stages.raycast_contacts import FrameHits, SceneIndex, empty_hits, raycast_contacts
+from mcd.stages.raycast_contacts import SceneIndex, empty_hits, raycast_contacts
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.contact_pairs import ContactPairs, contact_pairs
 from mcd.stages.stage2_result import Stage2Result, Stage2Timings
