@@ -46,15 +46,19 @@ def recipe(furniture_type: str) -> SceneRecipe:
     return default_recipe(furniture_type, occluders=False)
 
 
-def run(furniture_type: str, frames: int, edge: float, body, seed: int = 0, node_spacing: float | None = None):
+def run(furniture_type: str, frames: int, edge: float, body, seed: int = 0, node_spacing: float | None = None,
+        config: SimConfig | None = None, sim_seed: int | None = None):
+    """(scene build, ground truth, wall seconds) of the type's typical motion with the benchmark adult;
+    ``sim_seed`` (default ``seed``) picks the proxy spheres' sampling."""
     build = build_scene(recipe(furniture_type), edge_length=edge)
     name, support = MOTION[furniture_type]
     motion = make_motion(name, body, MotionAnchor.from_scene(build, support), num_frames=frames, seed=seed, shape=ADULT)
-    config = SimConfig()
+    config = config or SimConfig()
     if node_spacing is not None:
         config = dataclasses.replace(config, mjcf=dataclasses.replace(config.mjcf, node_spacing=node_spacing))
     t0 = time.perf_counter()
-    gt = simulate_sequence(build, body, motion, config, seed=seed, support=support, on_failure="record")
+    gt = simulate_sequence(build, body, motion, config, seed=seed if sim_seed is None else sim_seed, support=support,
+                           on_failure="record")
     return build, gt, time.perf_counter() - t0
 
 

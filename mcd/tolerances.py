@@ -37,6 +37,16 @@ SIM_FORCE_RATIO_TOL = 0.05
 SIM_MAX_SPEED = 0.01
 #: The body penetrates the deformed scene by at most this (m) at the 99th percentile of penetrating vertices.
 SIM_PENETRATION_P99 = 0.01
+#: A converged ground-truth resolution moves the deformed region surface, against its next finer level, by at
+#: most this fraction of the region's mean displacement (synth.physics.convergence) ...
+GT_CONVERGENCE_REL = 0.05
+#: ... and by at most this mean distance (m).
+GT_CONVERGENCE_ABS = 0.002
+#: A balanced frame: the contacts' horizontal torque about the centre of mass, over the weight, is at most this (m)
+#: (what the slide joint holds instead of the body's balance) ...
+SIM_BALANCE_TORQUE_ARM = 0.05
+#: ... and their horizontal force at most this fraction of the weight.
+SIM_BALANCE_HORIZONTAL_FORCE = 0.1
 #: Mean distance (m) allowed between the skin (gluteus, thighs, back, soles) and the collision proxy.
 PROXY_MEAN_DISTANCE = 0.01
 

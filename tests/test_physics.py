@@ -19,7 +19,8 @@ from mcd.tolerances import CONTACT_DISTANCE, PROXY_MEAN_DISTANCE, SIM_FORCE_RATI
 from synth.motion import Motion, MotionAnchor, make_motion
 from synth.physics.certificate import SimulationError, body_contact_forces
 from synth.physics.proxies import (
-    ProxyBuilder, body_mass_properties, farthest_point_sampling, proxy_signed_distance,
+    FIT_TOLERANCE, MIN_RADIUS, ProxyBuilder, body_mass_properties, farthest_point_sampling, midpoint_subdivision,
+    proxy_signed_distance,
 )
 from synth.physics.config import MjcfOptions, SettleConfig, SimConfig
 from synth.physics.settle import BodyHandle, settle_frame
@@ -97,6 +98,52 @@ def test_proxy_stays_within_1cm_of_the_skin(full):
         assert np.abs(sd[labels[mask] == PART_NAMES.index(r)]).mean() <= PROXY_MEAN_DISTANCE, r
     # Every sphere touches its own vertex from inside.
     np.testing.assert_allclose(np.linalg.norm(v[proxy.vertex_ids] - proxy.centers, axis=1), proxy.radii, atol=1e-9)
+
+
+@pytest.mark.parametrize("kwargs", [{"n_spheres": 2000}, {}])
+def test_posed_spheres_stay_inside_the_posed_skin(full, kwargs):
+    """Radii fitted at rest reach centimetres past a seated body's folds; the posed refit keeps
+    every sphere inside the posed skin within FIT_TOLERANCE of its radius (oracle: Open3D)."""
+    builder = ProxyBuilder(full, ADULT, **kwargs)
+    assert len(builder.vertex_ids) == kwargs.get("n_spheres", len(builder.part_labels))
+    p = full.default_params(1)
+    p.shape = torch.as_tensor(ADULT[None], dtype=torch.float32)
+    for joints, angle in ((("upperleg01.L", "upperleg01.R"), -1.5), (("lowerleg01.L", "lowerleg01.R"), 1.4)):
+        p.pose[0, full.pose_index(list(joints)), 0] = angle
+    v = full(p).vertices[0].double().numpy()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(full.faces.numpy().astype(np.uint32)))
+
+    def reach_past_skin(centers, radii):
+        """How far each sphere reaches past the skin; NaN where its centre is not inside (a
+        flexed joint's skin folds through itself, and inside and outside are ambiguous there)."""
+        q = o3d.core.Tensor(centers.astype(np.float32))
+        d = scene.compute_distance(q).numpy()
+        inside = scene.compute_occupancy(q, nsamples=3).numpy() > 0.5
+        return np.where(inside, radii - d, np.nan)
+
+    proxy = builder.proxy(v)
+    normals = (v[proxy.vertex_ids] - proxy.centers) / proxy.radii[:, None]
+    at_rest_radii = v[proxy.vertex_ids] - builder.radii[:, None] * normals
+    assert np.nanmax(reach_past_skin(at_rest_radii, builder.radii)) > 0.02  # the defect the refit removes
+    reach = reach_past_skin(proxy.centers, proxy.radii)
+    assert np.isnan(reach).mean() < 0.05
+    # Spheres at the smallest radius (fingers, ears) cannot shrink further.
+    fitted = (proxy.radii > MIN_RADIUS) & ~np.isnan(reach)
+    assert np.all(reach[fitted] <= FIT_TOLERANCE * proxy.radii[fitted] + 1e-4)
+    assert np.nanmax(reach[~fitted], initial=0.0) <= 2 * MIN_RADIUS
+    assert np.all(proxy.radii <= builder.radii + 1e-12)
+
+
+def test_midpoint_subdivision_keeps_the_surface(full):
+    v = full(full.default_params(1)).vertices[0].double().numpy()
+    f = full.faces.numpy()
+    sub = midpoint_subdivision(f, len(v))
+    vs = sub.operator @ v
+    assert vs.shape == (len(v) + len(sub.edges), 3) and sub.faces.shape == (4 * len(f), 3)
+    a, b = trimesh.Trimesh(v, f, process=False), trimesh.Trimesh(vs, sub.faces, process=False)
+    assert b.is_watertight and b.volume == pytest.approx(a.volume, rel=1e-12) and b.area == pytest.approx(a.area)
+    np.testing.assert_allclose(vs[len(v):], 0.5 * (v[sub.edges[:, 0]] + v[sub.edges[:, 1]]))
 
 
 def test_farthest_point_sampling_spreads_and_is_deterministic():

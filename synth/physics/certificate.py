@@ -20,6 +20,8 @@ import open3d as o3d
 from mcd.geometry import InsideIndex
 from mcd.tolerances import (
     CONTACT_DISTANCE,
+    SIM_BALANCE_HORIZONTAL_FORCE,
+    SIM_BALANCE_TORQUE_ARM,
     SIM_FORCE_RATIO_TOL,
     SIM_MAX_SPEED,
     SIM_PENETRATION_P99,
@@ -35,6 +37,8 @@ __all__ = [
     "penetration",
     "scene_contact_mask",
     "certify",
+    "Balance",
+    "balance",
 ]
 
 
@@ -67,6 +71,9 @@ class ContactForces:
     normal_magnitude: float
     n_contacts: int
     by_target: dict[str, float] = field(default_factory=dict)
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    forces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    """points: (C, 3) contact positions; forces: (C, 3) total force of each on the body."""
 
 
 def body_contact_forces(model: mujoco.MjModel, data: mujoco.MjData, body_geoms: range) -> ContactForces:
@@ -78,6 +85,7 @@ def body_contact_forces(model: mujoco.MjModel, data: mujoco.MjData, body_geoms: 
     normal, total = np.zeros(3), np.zeros(3)
     magnitude, n = 0.0, 0
     by_target: dict[str, float] = {}
+    points, forces = [], []
     f6 = np.zeros(6)
     lo, hi = body_geoms.start, body_geoms.stop
     for i in range(data.ncon):
@@ -90,8 +98,11 @@ def body_contact_forces(model: mujoco.MjModel, data: mujoco.MjData, body_geoms: 
         frame = c.frame.reshape(3, 3)
         sign = 1.0 if in1 else -1.0
         fn = sign * f6[0] * frame[0]
+        ft = fn + sign * (f6[1] * frame[1] + f6[2] * frame[2])
         normal += fn
-        total += fn + sign * (f6[1] * frame[1] + f6[2] * frame[2])
+        total += ft
+        points.append(c.pos.copy())
+        forces.append(ft)
         magnitude += abs(f6[0])
         n += 1
         other = 0 if in1 else 1
@@ -100,7 +111,58 @@ def body_contact_forces(model: mujoco.MjModel, data: mujoco.MjData, body_geoms: 
         else:
             name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_FLEX, int(c.flex[other]))
         by_target[name] = by_target.get(name, 0.0) + abs(f6[0])
-    return ContactForces(normal=normal, total=total, normal_magnitude=magnitude, n_contacts=n, by_target=by_target)
+    return ContactForces(normal=normal, total=total, normal_magnitude=magnitude, n_contacts=n, by_target=by_target,
+                         points=np.reshape(points, (-1, 3)), forces=np.reshape(forces, (-1, 3)))
+
+
+@dataclass
+class Balance:
+    """Would the body stay put without its slide joint? (The joint holds whatever horizontal
+    force and torque the contacts leave unbalanced.)
+
+    com: (3,) centre of mass of the posed body. support_margin: signed horizontal distance (m)
+    from the centre of mass to the edge of the support polygon (the convex hull of the contact
+    points seen from above; positive inside); minus the distance to the nearest contact point
+    when the contacts span no polygon (one point, or a line); None without contacts.
+    torque_arm: |horizontal contact torque about the centre of mass| / weight (m), the distance
+    the weight would have to move to cancel it. horizontal_force_ratio: |horizontal contact
+    force| / weight.
+    """
+
+    com: np.ndarray
+    support_margin: float | None
+    torque_arm: float
+    horizontal_force_ratio: float
+
+    @property
+    def balanced(self) -> bool:
+        return (self.support_margin is not None and self.support_margin >= 0.0
+                and self.torque_arm <= SIM_BALANCE_TORQUE_ARM
+                and self.horizontal_force_ratio <= SIM_BALANCE_HORIZONTAL_FORCE)
+
+
+def balance(forces: ContactForces, com, weight: float) -> Balance:
+    """:class:`Balance` of a body of ``weight`` (N) and centre of mass ``com`` (3,) under ``forces``."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    com = np.asarray(com, dtype=np.float64)
+    if com.shape != (3,) or not weight > 0:
+        raise ValueError(f"com, weight: expected a (3,) point and a weight > 0 N, got {com.shape} and {weight!r}")
+    torque = np.cross(forces.points - com, forces.forces).sum(axis=0) if forces.n_contacts else np.zeros(3)
+    xy = forces.points[:, :2]
+    hull = None
+    if len(xy) >= 3:
+        try:
+            hull = ConvexHull(xy)
+        except QhullError:  # collinear contacts: no polygon
+            hull = None
+    if hull is not None:
+        # Facet rows (n, d) with n outward unit normals: inside where n.x + d <= 0.
+        margin = float(-np.max(hull.equations[:, :2] @ com[:2] + hull.equations[:, 2]))
+    else:
+        margin = float(-np.min(np.linalg.norm(xy - com[:2], axis=1))) if len(xy) else None
+    return Balance(com=com, support_margin=margin, torque_arm=float(np.linalg.norm(torque[:2]) / weight),
+                   horizontal_force_ratio=float(np.linalg.norm(forces.total[:2]) / weight))
 
 
 def warning_numbers(data: mujoco.MjData) -> np.ndarray:
@@ -185,6 +247,8 @@ class Certificate:
     criteria. sink: deepest drop of a soft-part vertex below its rest position (m).
     penetration_p99, penetration_max (m), n_penetrating: body vs deformed scene.
     n_contacts: contacts on the body. support_forces: {scene part: normal force (N)}.
+    com_support_margin, torque_arm (m), horizontal_force_ratio, balanced: see :class:`Balance`
+    (recorded; not a check of ``passed``).
     passed: every check holds; failures: the checks that do not.
     """
 
@@ -201,6 +265,10 @@ class Certificate:
     n_penetrating: int
     n_contacts: int
     support_forces: dict[str, float]
+    com_support_margin: float | None = None
+    torque_arm: float | None = None
+    horizontal_force_ratio: float | None = None
+    balanced: bool = False
     passed: bool = False
     failures: list[str] = field(default_factory=list)
 
@@ -210,7 +278,7 @@ class Certificate:
 
 def certify(forces: ContactForces, weight: float, max_vertex_speed: float, body_speed: float,
             warnings: dict[str, int], steps: int, converged: bool, sink: float, pen: Penetration,
-            force_tol: float = SIM_FORCE_RATIO_TOL, speed_tol: float = SIM_MAX_SPEED,
+            bal: Balance | None = None, force_tol: float = SIM_FORCE_RATIO_TOL, speed_tol: float = SIM_MAX_SPEED,
             penetration_tol: float = SIM_PENETRATION_P99) -> Certificate:
     """Assemble a frame's :class:`Certificate` and decide whether it passes."""
     if not weight > 0:
@@ -221,6 +289,9 @@ def certify(forces: ContactForces, weight: float, max_vertex_speed: float, body_
         warnings={k: int(v) for k, v in warnings.items()}, steps=int(steps), converged=bool(converged),
         sink=float(sink), penetration_p99=pen.p99, penetration_max=pen.max, n_penetrating=pen.n_penetrating,
         n_contacts=forces.n_contacts, support_forces={k: float(v) for k, v in forces.by_target.items()})
+    if bal is not None:
+        cert.com_support_margin, cert.torque_arm = bal.support_margin, bal.torque_arm
+        cert.horizontal_force_ratio, cert.balanced = bal.horizontal_force_ratio, bal.balanced
     if not abs(cert.force_ratio - 1.0) <= force_tol:
         cert.failures.append(f"force_ratio {cert.force_ratio:.4f} outside 1 +- {force_tol}")
     if not max(cert.max_vertex_speed, cert.body_speed) <= speed_tol:

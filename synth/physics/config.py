@@ -39,7 +39,8 @@ class MjcfOptions(DictConfig):
     rest, so the equilibrium stays. MuJoCo refuses joint damping on flex nodes in the XML,
     so ``scene_to_mjcf`` records it as the custom numeric ``flex_damping`` and
     ``compile_scene`` applies it. gravity: (3,) m/s^2. memory: MuJoCo arena size (e.g.
-    "256M"); None lets MuJoCo size it (raise it if mjWARN_CNSTRFULL / CONTACTFULL appear).
+    "256M"); None sizes it from the model (``synth.physics.mjcf.arena_bytes``) so that it is never
+    outgrown.
     """
 
     timestep: float = field(default=0.004, metadata=bounds(1e-4, 1e-2))
@@ -107,7 +108,9 @@ class SimConfig(DictConfig):
 
     mjcf: scene model options (timestep, solver, flex dofs...); the 4 ms default step halves
     the settling cost against 2 ms with the same equilibria. settle: per-frame loop.
-    n_spheres: proxy spheres on the body. body_damping: slide-joint damping (N s/m); like
+    n_spheres: proxy spheres on the body, None: one on every vertex of the body mesh after
+    ``proxy_subdivisions`` midpoint subdivisions (None: as many as give 10,000 vertices), so no
+    sampling is involved (``synth.physics.proxies.ProxyBuilder``). body_damping: slide-joint damping (N s/m); like
     the flexes' damping (``MjcfOptions.flex_damping``) it speeds settling and vanishes at
     rest, so it leaves the equilibrium alone. contact_distance: body/scene contact labels (m).
     max_rigid_penetration: deepest the imposed pose may sink into rigid furniture (m)
@@ -116,7 +119,8 @@ class SimConfig(DictConfig):
 
     mjcf: MjcfOptions = field(default_factory=MjcfOptions)
     settle: SettleConfig = field(default_factory=SettleConfig)
-    n_spheres: int = field(default=2000, metadata=bounds(10))
+    n_spheres: int | None = field(default=None, metadata=bounds(10))
+    proxy_subdivisions: int | None = field(default=None, metadata=bounds(0, 3))
     body_damping: float = field(default=1000.0, metadata=bounds(0.0))
     contact_distance: float = field(default=CONTACT_DISTANCE, metadata=bounds(0.0))
     max_rigid_penetration: float = field(default=0.03, metadata=bounds(0.0))

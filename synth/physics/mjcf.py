@@ -28,6 +28,10 @@ Degrees of freedom (``MjcfOptions.dof``):
 * ``"full"``: three dofs per tet node: exact locality but the cost grows with the mesh and
   light vertices make contacts soft; only practical for coarse meshes.
 
+How far these settings are from converged (one cell through a cushion is too stiff in shear:
+a finer cell deepens and widens the dent by 12-20 %) is measured by
+``benchmarks/convergence_study.py``, reported in docs/ground-truth-convergence.md.
+
 Collision filtering (contype / conaffinity bits): scene rigid geoms and flexes collide only
 with the body. Geoms of the body must use ``contype=BODY_CONTYPE`` and
 ``conaffinity=BODY_CONAFFINITY`` (then body parts do not collide with each other).
@@ -38,6 +42,7 @@ top-level sections (``equality``, ``contact``, ``actuator``, ``sensor``...) from
 """
 from __future__ import annotations
 
+import os
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -62,6 +67,7 @@ __all__ = [
     "part_cellcount",
     "IndentationProbe",
     "indentation_probe",
+    "arena_bytes",
 ]
 
 #: Collision bits. Scene geoms and flexes: contype = their own bit, conaffinity = BODY bit.
@@ -169,8 +175,7 @@ def scene_to_mjcf(build: SceneBuild, options: MjcfOptions | None = None, body_xm
     ET.SubElement(root, "option", timestep=_fmt([o.timestep]), integrator="discrete", solver=o.solver,
                   tolerance=_fmt([o.tolerance]), iterations=str(o.iterations), gravity=_fmt(o.gravity),
                   cone="pyramidal")
-    if o.memory is not None:
-        ET.SubElement(root, "size", memory=o.memory)
+    size = ET.SubElement(root, "size")
     world = ET.SubElement(root, "worldbody")
     ET.SubElement(world, "light", pos="0 0 4", dir="0 0 -1", directional="true")
     for part in build.rigid_parts:
@@ -190,6 +195,7 @@ def scene_to_mjcf(build: SceneBuild, options: MjcfOptions | None = None, body_xm
         custom = ET.SubElement(root, "custom")
         ET.SubElement(custom, "numeric", name=FLEX_DAMPING_NUMERIC, data=_fmt([o.flex_damping]))
 
+    scene_names = {e.get("name") for e in world}
     fragments = [("asset", body_assets, "body_assets"), ("worldbody", body_xml, "body_xml")]
     fragments += [(name, text, f"extra[{name!r}]") for name, text in extra.items()]
     for section, text, where in fragments:
@@ -204,7 +210,41 @@ def scene_to_mjcf(build: SceneBuild, options: MjcfOptions | None = None, body_xm
             else:
                 root.append(target)
         target.extend(elements)
+    n_body_geoms = sum(1 for e in root.find("worldbody") for _ in e.iter("geom") if e.get("name") not in scene_names)
+    size.set("memory", o.memory if o.memory is not None else f"{arena_bytes(build, o, n_body_geoms)}")
     return ET.tostring(root, encoding="unicode")
+
+
+#: Bounds behind :func:`arena_bytes`: contacts per body geom (a proxy sphere pressed into a flex
+#: touches a few of its elements: 1.6 per sphere measured seated; 21.6 when a body sank through a
+#: quadratic beanbag) and constraint rows per contact (pyramidal cone, condim 3).
+_CONTACTS_PER_BODY_GEOM = 32
+_ROWS_PER_CONTACT = 4
+
+
+def arena_bytes(build: SceneBuild, options: MjcfOptions, n_body_geoms: int) -> int:
+    """MuJoCo arena (bytes) that the scene with a body of ``n_body_geoms`` geoms cannot outgrow.
+
+    The arena holds the constraint rows of the contacts (sparse Jacobian rows of the dofs that
+    move a flex vertex: 8 grid nodes trilinear, 27 quadratic, the tet's 4 for full dofs) and
+    dof-sized vectors. Measured on the stool (4 frames sitting down): 0.9 KB a row trilinear,
+    2.3 KB quadratic, with 1.6 contacts per proxy sphere. The bound doubles the rows' estimate
+    from the contacts every body geom could make; untouched arena pages cost no memory, so a
+    generous bound is free, but it must stay allocatable: nothing grows with dofs squared, and
+    it is capped at half the machine's memory. Should a model outgrow it anyway, the settling
+    loop reports a SimulationError (``synth.physics.settle``).
+    """
+    nodes_per_vertex = {0: 4, 1: 8, 2: 27}[options.order]
+    nv = 6
+    for part in build.soft_parts:
+        if options.order:
+            nv += 3 * int(np.prod([options.order * c + 1 for c in part_cellcount(part, options)]))
+        else:
+            nv += 3 * len(part.tet.nodes)
+    rows = _ROWS_PER_CONTACT * _CONTACTS_PER_BODY_GEOM * max(n_body_geoms, 1)
+    row_bytes = 32 * (3 * nodes_per_vertex + 6) + 256
+    cap = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    return int(min(2 * rows * row_bytes + 4096 * nv + (64 << 20), cap))
 
 
 class CompiledScene(NamedTuple):

@@ -71,10 +71,16 @@ class BodyHandle:
         return BodyHandle(bid, int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid]),
                           range(int(geoms[0]), int(geoms[-1]) + 1), weight, levels)
 
-    def set_spheres(self, model: mujoco.MjModel, centers: np.ndarray) -> None:
-        """Move the proxy spheres to centers (P, 3) in the body frame (= world at qpos 0)
-        and refit the body's bounding boxes (leaves: the spheres; inner: their union)."""
+    def set_spheres(self, model: mujoco.MjModel, centers: np.ndarray, radii: np.ndarray | None = None) -> None:
+        """Move the proxy spheres to centers (P, 3) in the body frame (= world at qpos 0), resize
+        them to radii (P,) if given, and refit the body's bounding boxes (leaves: the spheres;
+        inner: their union)."""
         model.geom_pos[self.geoms.start:self.geoms.stop] = centers
+        if radii is not None:
+            g = slice(self.geoms.start, self.geoms.stop)
+            model.geom_size[g, 0] = radii
+            model.geom_rbound[g] = radii
+            model.geom_aabb[g, 3:] = np.asarray(radii)[:, None]
         box = model.bvh_aabb
         for leaves, geoms, inner, children in self.levels:
             box[leaves, :3] = model.geom_pos[geoms]
@@ -119,10 +125,19 @@ def _check_health(data: mujoco.MjData, raised: dict[str, int], frame: int | None
         raise SimulationError(f"MuJoCo warnings {other}", frame)
 
 
+def _step(model: mujoco.MjModel, data: mujoco.MjData, frame: int | None) -> None:
+    try:
+        mujoco.mj_step(model, data)
+    except mujoco.FatalError as err:  # e.g. the constraint arena overflowed: the frame cannot be simulated
+        raise SimulationError(f"MuJoCo stopped: {str(err).splitlines()[0]}", frame) from None
+
+
 def settle_frame(model: mujoco.MjModel, data: mujoco.MjData, body: BodyHandle, start, target,
-                 config: SettleConfig = SettleConfig(), frame: int | None = None) -> SettleResult:
-    """Blend the proxy spheres from ``start`` (P, 3) to ``target`` (P, 3), then step until
-    quasi-static equilibrium or ``config.max_steps``.
+                 config: SettleConfig = SettleConfig(), frame: int | None = None,
+                 radii: tuple[np.ndarray, np.ndarray] | None = None) -> SettleResult:
+    """Blend the proxy spheres from ``start`` (P, 3) to ``target`` (P, 3) (and their radii from
+    ``radii[0]`` to ``radii[1]``, (P,) each, if given), then step until quasi-static equilibrium
+    or ``config.max_steps``.
 
     The spheres sit at the imposed pose, so the slide joint's position is the body's
     settled height change; below ``-config.max_drop`` the body is unsupported. frame: the
@@ -138,12 +153,14 @@ def settle_frame(model: mujoco.MjModel, data: mujoco.MjData, body: BodyHandle, s
     def raised() -> dict[str, int]:
         return dict(zip(names, (warning_numbers(data) - warn0).tolist()))
 
+    r0, r1 = (None, None) if radii is None else (np.asarray(radii[0], float), np.asarray(radii[1], float))
     steps = 0
     for k in range(1, config.ramp_steps + 1):
-        body.set_spheres(model, start + (target - start) * (k / config.ramp_steps))
-        mujoco.mj_step(model, data)
+        w = k / config.ramp_steps
+        body.set_spheres(model, start + (target - start) * w, None if r0 is None else r0 + (r1 - r0) * w)
+        _step(model, data, frame)
         steps += 1
-    body.set_spheres(model, target)
+    body.set_spheres(model, target, r1)
     _check_health(data, raised(), frame)
 
     dt = config.check_every * model.opt.timestep
@@ -152,7 +169,7 @@ def settle_frame(model: mujoco.MjModel, data: mujoco.MjData, body: BodyHandle, s
     speed = body_speed = np.inf
     while steps < config.max_steps:
         for _ in range(config.check_every):
-            mujoco.mj_step(model, data)
+            _step(model, data, frame)
         steps += config.check_every
         _check_health(data, raised(), frame)
         offset = float(data.qpos[body.qpos_adr])

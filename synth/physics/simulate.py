@@ -31,11 +31,12 @@ from mcd.body import BodyModel
 from mcd.io.structures import BodyParamsNP, GroundTruth
 from synth.motion import Motion, MotionAnchor, anchor_frame, make_motion
 from synth.physics.certificate import (
-    Certificate, SimulationError, certify, penetration, scene_contact_mask,
+    Certificate, SimulationError, balance, certify, penetration, scene_contact_mask,
 )
 from synth.physics.config import SimConfig
+from synth.physics.convergence import discretisation_record
 from synth.physics.mjcf import BODY_CONAFFINITY, BODY_CONTYPE, compile_scene, scene_to_mjcf, soft_surface_positions
-from synth.physics.proxies import ProxyBuilder, proxy_mjcf
+from synth.physics.proxies import ProxyBuilder, mesh_centroid, proxy_mjcf
 from synth.physics.settle import BodyHandle, settle_frame
 from synth.scenes.build import SceneBuild
 
@@ -127,15 +128,15 @@ class BodySimulation:
         self.body_faces = proxies.faces
         self.rest_vertices = scene_build.mesh.vertices
         self._soft = scene_build.mesh.deformable
-        self._centers = first.centers
+        self._proxy = first
         floor = [p for p in scene_build.rigid_parts if p.label == "floor"]
         self._floor_top = float(scene_build.mesh.vertices[floor[0].vertex_index, 2].max()) if floor else None
         self.frames_done = 0
         self.total_steps = 0
 
-    def _keep_above_floor(self, centers: np.ndarray) -> None:
+    def _keep_above_floor(self, proxy) -> None:
         """Raise the slide offset carried over from the last frame so that no proxy sphere of
-        the new pose (centers (P, 3) at offset 0) starts below the floor.
+        the new pose (``proxy``, at offset 0) starts below the floor.
 
         After a deep sink (15-20 cm into a beanbag) the carried-over offset puts the feet of
         a person standing up through the floor box, whose contacts then push them out through
@@ -145,7 +146,7 @@ class BodySimulation:
         """
         if self._floor_top is None:
             return
-        lowest = self._floor_top - float(np.min(centers[:, 2] - self.proxies.radii))
+        lowest = self._floor_top - float(np.min(proxy.centers[:, 2] - proxy.radii))
         adr = self.body.qpos_adr
         if self.data.qpos[adr] < lowest - _FLOOR_SLACK:
             self.data.qpos[adr] = lowest
@@ -156,19 +157,21 @@ class BodySimulation:
         """Impose the pose with body vertices (V, 3) (world, before settling) and settle."""
         cfg = self.config
         t = self.frames_done
-        target = self.proxies.proxy(vertices).centers
+        target = self.proxies.proxy(vertices)
         self._keep_above_floor(target)
         settle = cfg.settle if t else replace(cfg.settle, max_steps=cfg.settle.first_max_steps)
-        res = settle_frame(self.model, self.data, self.body, self._centers, target, settle, frame=t)
-        self._centers = target
+        res = settle_frame(self.model, self.data, self.body, self._proxy.centers, target.centers, settle, frame=t,
+                           radii=(self._proxy.radii, target.radii))
+        self._proxy = target
         self.total_steps += res.steps
         scene_v = soft_surface_positions(self.model, self.data, self.scene_build)
         body_v = vertices + np.array([0.0, 0.0, res.offset])
         mesh = self.scene_build.mesh
         pen = penetration(scene_v, mesh.faces, mesh.part_ids, body_v)
         sink = float(np.max(self.rest_vertices[self._soft, 2] - scene_v[self._soft, 2])) if self._soft.any() else 0.0
+        bal = balance(res.forces, mesh_centroid(body_v, self.body_faces), self.body.weight)
         cert = certify(res.forces, self.body.weight, res.max_vertex_speed, res.body_speed, res.warnings,
-                       res.steps, res.converged, sink, pen)
+                       res.steps, res.converged, sink, pen, bal)
         self.frames_done += 1
         if not cert.passed and self.on_failure == "raise":
             raise SimulationError("; ".join(cert.failures), t, cert)
@@ -237,8 +240,9 @@ def simulate_sequence(scene_build: SceneBuild, body_model: BodyModel, motion: Mo
     R, origin = anchor_frame(scene_build.supports[support])
     go, transl = motion.to_world(R, origin)
     vertices, joints = _posed(body_model, motion.shape, motion.pose, go, transl)
-    proxies = ProxyBuilder(body_model, motion.shape, n_spheres=config.n_spheres, seed=int(seed))
-    check_motion_in_scene(scene_build, vertices, config.max_rigid_penetration, sample=proxies.vertex_ids)
+    proxies = ProxyBuilder(body_model, motion.shape, n_spheres=config.n_spheres, seed=int(seed),
+                           subdivisions=config.proxy_subdivisions)
+    check_motion_in_scene(scene_build, vertices, config.max_rigid_penetration, sample=proxies.body_vertex_ids)
 
     sim = BodySimulation(scene_build, proxies, vertices[0], config, on_failure)
     T, N = motion.num_frames, len(scene_build.mesh.vertices)
@@ -269,11 +273,13 @@ def simulate_sequence(scene_build: SceneBuild, body_model: BodyModel, motion: Mo
         dof=o.dof, mjcf=asdict(o), materials=materials,
         furniture_type=scene_build.furniture_type, support=support, motion=motion.name, motion_meta=motion.meta,
         fps=motion.fps, seed=int(seed), body_mass=proxies.mass, body_weight=sim.body.weight,
-        n_spheres=len(proxies.vertex_ids), body_damping=config.body_damping, flex_damping=o.flex_damping,
+        n_spheres=len(proxies.vertex_ids), proxy_subdivisions=proxies.subdivisions, body_damping=config.body_damping,
+        flex_damping=o.flex_damping,
         settle=asdict(config.settle),
         settle_offsets=offsets.tolist(), total_steps=sim.total_steps, wall_time=wall, sim_time=t_sim,
         frames_per_second=T / max(t_sim, 1e-12), steps_per_second=sim.total_steps / max(t_sim, 1e-12),
         n_dof=int(sim.model.nv), all_certified=all(c["passed"] for c in certificates),
+        discretisation=discretisation_record(scene_build, config),
     )
     return GroundTruth(
         body=BodyParamsNP(model=body_model.name, model_version=body_model.version,
