@@ -150,24 +150,34 @@ HEADER = ("| type | axis | level | change to next finer, mean / p95 mm | region 
 
 
 def plot(rows: list[dict], path: Path) -> None:
+    """One panel per axis: the change of each level against the next finer one, in % of the
+    region's displacement (what the tolerance reads; the dashed line is GT_CONVERGENCE_REL)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    axes = list(dict.fromkeys(r["axis"] for r in rows))
-    fig, ax = plt.subplots(1, len(axes), figsize=(3.2 * len(axes), 3.2), squeeze=False)
-    for a, axis in zip(ax[0], axes):
+    from mcd.tolerances import GT_CONVERGENCE_REL
+
+    axes = [a for a in dict.fromkeys(r["axis"] for r in rows) if any("change" in r for r in rows if r["axis"] == a)]
+    cols = min(4, len(axes))
+    nrows = -(-len(axes) // cols)
+    fig, ax = plt.subplots(nrows, cols, figsize=(3.4 * cols, 3.0 * nrows), squeeze=False)
+    for a, axis in zip(ax.ravel(), axes):
         for ft in dict.fromkeys(r["type"] for r in rows):
-            pts = [(str(r["level"]), 1e3 * r["change"]["mean"]) for r in rows
-                   if r["axis"] == axis and r["type"] == ft and "change" in r]
+            pts = [(format_row(r).split(" | ")[2].replace(" (shipped)", "*"), 100 * r["change"]["relative"])
+                   for r in rows if r["axis"] == axis and r["type"] == ft and "change" in r]
             if pts:
                 a.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=ft)
-        a.axhline(2.0, color="k", lw=0.8, ls="--")
-        a.set_title(axis)
-        a.set_xlabel("level (next finer on the right)")
-    ax[0][0].set_ylabel("mean change of the region surface, mm")
-    ax[0][0].legend(fontsize=8)
+        a.axhline(100 * GT_CONVERGENCE_REL, color="k", lw=0.8, ls="--")
+        a.set_title(axis, fontsize=10)
+        a.tick_params(labelsize=8)
+    for a in ax.ravel()[len(axes):]:
+        a.axis("off")
+    for a in ax[:, 0]:
+        a.set_ylabel("change to next finer, % of displacement", fontsize=8)
+    ax.ravel()[0].legend(fontsize=8)
+    fig.suptitle("level (* shipped) against its next finer level", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.png")
@@ -187,10 +197,14 @@ def main() -> None:
     ap.add_argument("--plot", type=Path)
     args = ap.parse_args()
     if args.render:
+        rendered = []
         for path in args.render:
             print(f"\n{path.name}\n\n{HEADER}")
             for row in json.loads(path.read_text()):
                 print(format_row(row))
+                rendered.append(row)
+        if args.plot:
+            plot(rendered, args.plot)
         return
     for spec in args.levels:
         axis, _, values = spec.partition("=")
