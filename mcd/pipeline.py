@@ -280,4 +280,4 @@ def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> Me
         method=method, sequence=seq.name, body=_params_to_np(inputs.body_model, out.params),
         diagnostics=diagnostics, config={"method": method, **config_to_dict(cfg)}, seed=cfg.seed,
         package_versions=package_versions(), scene_vertices=out.scene_vertices, coord_frame="camera",
-        body_contacts=out.body_contacts, **hits)
+        body_contacts=out.body_contacts, data_fingerprint=seq.fingerprint(), **hits)

@@ -150,7 +150,7 @@ def run_bench(out: str | Path, preset: str | None = "quick", config: str | Path 
     run_path = write_json(out / "run.json", {**run_info, "status": "running"})
     roots, failures = fit_methods(data_dir, method_list, out / "results", bench_cfg.fit, progress)
     log("evaluating")
-    metrics = evaluate(data_dir, list(roots.values()))
+    metrics = evaluate(data_dir, list(roots.values()), allow_partial=True)  # failed fits are recorded above
     metrics_path = write_json(out / "metrics.json", metrics)
     write_json(run_path, {**run_info, "status": "done", "failures": failures})
     log("writing the report")

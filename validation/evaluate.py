@@ -8,6 +8,8 @@ reported, and ``needs_ground_truth`` lists what could not be scored.
 """
 from __future__ import annotations
 
+import sys
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -208,22 +210,53 @@ def _load_sequences(data: Path) -> list[Sequence]:
     return [read_sequence(d, load_frames="lazy") for d in read_dataset(data)]
 
 
-def evaluate(data: Path, results_roots: list[Path]) -> dict:
-    """The evaluation report: ``{"methods": {NAME: {...}}, "undeformed": {...}}``."""
+def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False) -> dict:
+    """The evaluation report: ``{"methods": {NAME: {...}}, "undeformed": {...}, "missing": {NAME: [...]}}``.
+
+    Every result must have been fitted on this data: a result whose data fingerprint
+    (``Sequence.fingerprint``) differs from its sequence's is refused (another dataset's results
+    carry the same sequence names). A results folder with no results is refused, and so is a
+    method without results for some sequences unless ``allow_partial`` (the missing ones are
+    listed under "missing" either way). Results written before fingerprints existed are scored
+    with a warning on stderr.
+    """
     sequences = {s.name: s for s in _load_sequences(Path(data))}
     with_gt = all(s.gt is not None for s in sequences.values())
+    fingerprints: dict[str, str] = {}
     pools: dict[str, _Pool] = {}
+    scored: dict[str, set[str]] = {}
+    unverified: list[Path] = []
     for root in results_roots:
         if not Path(root).is_dir():
             raise ValueError(f"{root}: expected a results folder written by mcd fit, not a file")
         dirs = list_results(root) if not (Path(root) / "result.json").is_file() else [Path(root)]
+        if not dirs:
+            raise ValueError(f"{root}: no results in this folder (expected <sequence>/result.json written by mcd fit)")
         for d in dirs:
             if d.name not in sequences:
                 raise ValueError(f"{d}: sequence {d.name!r} is not in the dataset {data}")
             seq = sequences[d.name]
             result = read_results(d, num_frames=len(seq.frames), num_scene_vertices=len(seq.scene.vertices))
+            if result.data_fingerprint is None:
+                unverified.append(d)
+            else:
+                expected = fingerprints.setdefault(seq.name, seq.fingerprint())
+                if result.data_fingerprint != expected:
+                    raise ValueError(f"{d}: fitted on other data than sequence {seq.name!r} of {data} (data "
+                                     f"fingerprint {result.data_fingerprint[:12]}... against {expected[:12]}...): "
+                                     "results of another dataset or seed, or of an older version of this one")
             score_sequence(seq, result, pools.setdefault(result.method, _Pool()))
-    report: dict = {"methods": {name: pool.summary(with_gt) for name, pool in pools.items()}}
+            scored.setdefault(result.method, set()).add(seq.name)
+    if unverified:
+        print(f"[mcd evaluate] warning: {len(unverified)} result(s) carry no data fingerprint (written before "
+              f"fingerprints existed), so they cannot be checked against {data}: {unverified[0]}, ...", file=sys.stderr)
+    missing = {m: sorted(set(sequences) - names) for m, names in scored.items() if set(sequences) - names}
+    if missing and not allow_partial:
+        m, names = next(iter(missing.items()))
+        raise ValueError(f"{m}: no results for {len(names)} of the {len(sequences)} sequences of {data} "
+                         f"({', '.join(names[:3])}{', ...' if len(names) > 3 else ''}); fit them, or score the others "
+                         "with --allow-partial")
+    report: dict = {"methods": {name: pool.summary(with_gt) for name, pool in pools.items()}, "missing": missing}
     if with_gt:
         total, n, region, n_region = 0.0, 0, 0.0, 0
         for seq in sequences.values():

@@ -278,6 +278,8 @@ def _fit_level(sequences: list[Path], axis: str, level: float, methods: list[str
     for seq_dir in sequences:
         try:
             seq = load_sequence(seq_dir)
+            # The level's results are scored against the unperturbed data they were derived from.
+            fingerprint = seq.fingerprint()
             if kind == "inputs":
                 seq = perturb_sequence(seq, axis, level, cfg.seed)
         except Exception as exc:  # noqa: BLE001 - recorded for the level
@@ -293,7 +295,7 @@ def _fit_level(sequences: list[Path], axis: str, level: float, methods: list[str
             try:
                 with start:
                     result = fit_sequence(seq, method, cfg)
-                write_results(root / method, result, overwrite=True)
+                write_results(root / method, dataclasses.replace(result, data_fingerprint=fingerprint), overwrite=True)
             except Exception as exc:  # noqa: BLE001 - recorded for the level
                 failures[method].append({"sequence": seq.name, "error": f"{type(exc).__name__}: {exc}",
                                          "traceback": traceback.format_exc(limit=6)})
@@ -366,7 +368,7 @@ def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = N
             row, fails = None, list(failures[m])
             try:
                 if (root / m).is_dir():  # one method at a time: a bad result spoils only its own row
-                    row = evaluate(data_dir, [root / m])["methods"].get(m)
+                    row = evaluate(data_dir, [root / m], allow_partial=True)["methods"].get(m)
             except Exception as exc:  # noqa: BLE001 - recorded for the level
                 fails.append({"sequence": None, "error": f"evaluate: {type(exc).__name__}: {exc}"})
             metrics, bad = _finite_metrics(row)

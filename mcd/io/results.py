@@ -15,6 +15,7 @@ Written atomically (temporary sibling folder, then rename), validated on read.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,8 @@ class MethodResult:
         rest scene), hit_frames: (M,) int32 their frames, hit_vertex_ids: (M,) int32 the body vertices
         pulled to them; all three or none.
     coord_frame: "world" or "camera": the frame of body, joints, vertices and scene_vertices.
+    data_fingerprint: ``Sequence.fingerprint()`` of the input the result was fitted on (64 hex
+        characters), or None (results written before it existed, or by code that does not know it).
     """
 
     method: str
@@ -98,6 +101,7 @@ class MethodResult:
     hit_points: np.ndarray | None = None
     hit_frames: np.ndarray | None = None
     hit_vertex_ids: np.ndarray | None = None
+    data_fingerprint: str | None = None
 
     @property
     def num_frames(self) -> int:
@@ -137,6 +141,11 @@ def _check_hits(arrays: dict[str, np.ndarray], source: str, T: int) -> None:
         check_index_range(arrays["hit_frames"], source, "hit_frames", T, "frame indices")
 
 
+def _check_fingerprint(value: Any, source: str, field: str) -> None:
+    if value is not None and not (isinstance(value, str) and re.fullmatch(r"[0-9a-f]{64}", value)):
+        raise DatasetFormatError(source, field, "null or a SHA-256 hex digest (64 characters 0-9a-f)", repr(value)[:80])
+
+
 def _check_result(res: MethodResult) -> tuple[str, dict, dict, dict]:
     """Validate in memory; return (source, header, body npz arrays, optional arrays)."""
     if not isinstance(res, MethodResult):
@@ -161,6 +170,7 @@ def _check_result(res: MethodResult) -> tuple[str, dict, dict, dict]:
     json_type(res.config, source, "config", dict, "a dict")
     to_jsonable(res.config, source, "config")
     json_type(res.package_versions, source, "package_versions", dict, "a dict")
+    _check_fingerprint(res.data_fingerprint, source, "data_fingerprint")
     header = {
         "format_version": FORMAT_VERSION, "kind": "mcd-results", "method": res.method, "sequence": res.sequence,
         "num_frames": dims["T"], "coord_frame": res.coord_frame, "seed": seed,
@@ -168,6 +178,7 @@ def _check_result(res: MethodResult) -> tuple[str, dict, dict, dict]:
         "has_body_points": any(k in optional for k in ("joints", "vertices", "body_contacts")),
         "has_scene_vertices": "scene_vertices" in optional,
         "has_scene_hits": "hit_points" in optional,
+        "data_fingerprint": res.data_fingerprint,
     }
     return source, {"header": header, "diagnostics": diagnostics}, body, optional
 
@@ -211,9 +222,11 @@ def _read_header(path: Path) -> dict[str, Any]:
     json_type(get_field(data, "package_versions", src), src, "package_versions", dict, "a JSON object")
     for key in ("has_body_points", "has_scene_vertices"):
         json_type(get_field(data, key, src), src, key, bool, "true or false")
-    # Added after v1 shipped: results written before it have no hits.
+    # Added after v1 shipped: results written before them have no hits and no data fingerprint.
     data.setdefault("has_scene_hits", False)
     json_type(data["has_scene_hits"], src, "has_scene_hits", bool, "true or false")
+    data.setdefault("data_fingerprint", None)
+    _check_fingerprint(data["data_fingerprint"], src, "data_fingerprint")
     return data
 
 
@@ -278,7 +291,8 @@ def read_results(
     diagnostics = _check_diagnostics(read_json(diag_path), str(diag_path), TOP_LEVEL, T)
     return MethodResult(
         method=header["method"], sequence=header["sequence"], body=body, diagnostics=diagnostics, config=config,
-        seed=header["seed"], package_versions=header["package_versions"], coord_frame=header["coord_frame"], **arrays,
+        seed=header["seed"], package_versions=header["package_versions"], coord_frame=header["coord_frame"],
+        data_fingerprint=header["data_fingerprint"], **arrays,
     )
 
 

@@ -133,6 +133,25 @@ class Sequence:
         """T, the number of frames."""
         return len(self.frames)
 
+    def fingerprint(self) -> str:
+        """SHA-256 (hex) of what a method is given: the name, frame count and rate, camera, scene
+        (vertices, faces, labels, deformable mask) and every frame's keypoints; not the images, nor
+        the ground truth. Results carry it, so that evaluation can tell results of another
+        dataset whose sequences share these names (every generated dataset names them alike)."""
+        import hashlib
+
+        h = hashlib.sha256()
+        h.update(f"{self.name}\0{self.num_frames}\0{float(self.fps)!r}\0".encode())
+        c = self.camera
+        h.update(f"{int(c.width)}x{int(c.height)}\0".encode())
+        arrays = (c.K, c.dist, c.world_to_camera, self.scene.vertices, self.scene.faces, self.scene.labels,
+                  self.scene.deformable, self.keypoints_array())
+        for a in arrays:
+            a = np.ascontiguousarray(a, dtype=np.float64 if np.asarray(a).dtype.kind == "f" else np.int64)
+            h.update(f"{a.shape}\0".encode())
+            h.update(a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes())
+        return h.hexdigest()
+
     def keypoints_array(self) -> np.ndarray:
         """(T, 25, 3) float32 BODY_25 keypoints of all frames, without decoding lazy images."""
         preloaded = getattr(self.frames, "keypoints", None)

@@ -13,12 +13,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("data", type=Path, help="dataset folder, sequence folder or PROX-style recording")
     p.add_argument("results", type=Path, nargs="+", help="results folders written by mcd fit")
     p.add_argument("--json", type=Path, help="write the report as JSON here")
+    p.add_argument("--allow-partial", action="store_true",
+                   help="score a method that lacks results for some sequences on the others (they are listed)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    report = evaluate(args.data, args.results)
+    report = evaluate(args.data, args.results, allow_partial=args.allow_partial)
     print(format_table(report))
+    for method, names in report["missing"].items():
+        print(f"[mcd evaluate] {method}: scored without {len(names)} sequence(s): {', '.join(names)}")
     if args.json:
         write_json(args.json, report)
         print(f"[mcd evaluate] wrote {args.json}")
