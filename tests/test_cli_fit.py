@@ -45,3 +45,55 @@ def test_fit_rejects_an_unknown_config_key(dataset, tmp_path):
     cfg.write_text(json.dumps({"stage1": {"rho_pix": 3}}))
     with pytest.raises(ValueError, match="stage1.rho_pix"):
         main(["fit", str(dataset), "--method", "smplifyx", "--out", str(tmp_path / "r"), "--config", str(cfg)])
+
+
+def _truth_result(seq, fingerprint):
+    from mcd.io.results import MethodResult
+
+    return MethodResult(method="smplifyx", sequence=seq.name, body=seq.gt.body,
+                        diagnostics=[{"flags": []} for _ in seq.frames], config={}, data_fingerprint=fingerprint)
+
+
+def _never_fit(*args, **kwargs):
+    raise AssertionError("nothing should be fitted")
+
+
+def test_fit_refuses_foreign_folders_and_writes_nothing_first(dataset, tmp_path, monkeypatch):
+    import validation.fit as fit
+    from mcd.io import read_sequence, write_results
+
+    monkeypatch.setattr(fit, "fit_sequence", _never_fit)
+    seq = read_sequence(dataset / "seated", load_frames="lazy")
+    # Results without a run.json: which run wrote them is unknown.
+    out = tmp_path / "orphans"
+    write_results(out, _truth_result(seq, seq.fingerprint()))
+    with pytest.raises(ValueError, match="no run.json"):
+        fit.fit_dataset(dataset, "smplifyx", out, fit.FitConfig(), progress=False)
+    assert not (out / "run.json").exists()
+    # Data that does not exist: no results folder is started.
+    with pytest.raises(ValueError):
+        fit.fit_dataset(tmp_path / "nowhere", "smplifyx", tmp_path / "new", fit.FitConfig(), progress=False)
+    assert not (tmp_path / "new").exists()
+
+
+def test_resume_checks_the_data_and_the_sequence_name(dataset, tmp_path, monkeypatch):
+    import shutil
+
+    import validation.fit as fit
+    from mcd.io import read_sequence, write_results
+
+    monkeypatch.setattr(fit, "fit_sequence", _never_fit)
+    seq = read_sequence(dataset / "seated", load_frames="lazy")
+    cfg = fit.FitConfig()
+    # A completed result of the same data is kept, even from a folder renamed after it was written.
+    renamed = tmp_path / "data"
+    shutil.copytree(dataset, renamed)
+    (renamed / "seated").rename(renamed / "renamed")
+    out = tmp_path / "res"
+    fit.fit_dataset(renamed / "renamed", "smplifyx", out, cfg, progress=False)  # fails: fitting is disabled
+    write_results(out, _truth_result(seq, seq.fingerprint()), overwrite=True)
+    assert fit.fit_dataset(renamed / "renamed", "smplifyx", out, cfg, progress=False) == []
+    # A completed result of other data is not taken as done: the sequence is reported.
+    write_results(out, _truth_result(seq, "0" * 64), overwrite=True)
+    failures = fit.fit_dataset(renamed / "renamed", "smplifyx", out, cfg, progress=False)
+    assert len(failures) == 1 and "fitted on other data" in failures[0]["error"]

@@ -8,7 +8,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from mcd.config import config_to_dict
-from mcd.io import Sequence, package_versions, results_complete, write_results
+from mcd.io import Sequence, list_results, package_versions, results_complete, write_results
 from mcd.io._files import read_json, write_json
 from mcd.pipeline import FitConfig, fit_sequence
 
@@ -32,30 +32,48 @@ def load_sequence(path: Path) -> Sequence:
     return read_sequence(path, load_frames="lazy")
 
 
-def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bool = True) -> list[dict]:
-    """Fit every sequence not already done; a failing sequence is recorded and skipped.
-
-    Resuming needs the same method, config and seed as the run that wrote ``out`` (its run.json);
-    anything else raises ValueError instead of mixing results of two runs in one folder.
-    """
-    run = {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed}
+def _check_resumable(out: Path, run: dict) -> None:
+    """Raise ValueError unless ``out`` is new, or was written by the same run (its run.json)."""
     previous = out / "run.json"
     if previous.is_file():
         old = read_json(previous)
         changed = [k for k in run if old.get(k) != run[k]]
         if changed:
             raise ValueError(f"{out}: holds results of another run ({', '.join(changed)} differ: "
-                             f"method {old.get('method')!r} there, {method!r} now); use another --out "
+                             f"method {old.get('method')!r} there, {run['method']!r} now); use another --out "
                              "or remove the folder")
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(previous, {**run, "package_versions": package_versions(), "data": str(data)})
-    failures = []
+    elif out.is_dir() and list_results(out):
+        found = list_results(out)
+        methods = sorted({read_json(d / "result.json").get("method") for d in found}, key=str)
+        raise ValueError(f"{out}: holds results of {len(found)} sequence(s) (method {', '.join(map(str, methods))}) "
+                         "but no run.json, so the run that wrote them is unknown; use another --out or remove them")
+
+
+def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bool = True) -> list[dict]:
+    """Fit every sequence not already done; a failing sequence is recorded and skipped.
+
+    Resuming needs the same method, config and seed as the run that wrote ``out`` (its run.json),
+    and results fitted on the same data (their data fingerprint); anything else raises ValueError
+    instead of mixing results of two runs in one folder. Nothing is written before the data is found.
+    """
+    run = {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed}
     dirs = iter_sequence_dirs(data)
+    _check_resumable(out, run)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "run.json", {**run, "package_versions": package_versions(), "data": str(data)})
+    failures = []
     for seq_dir in tqdm(dirs, desc=f"mcd fit {method}", disable=not progress, file=sys.stderr):
-        if results_complete(out / seq_dir.name):
-            continue
         try:
-            result = fit_sequence(load_sequence(seq_dir), method, cfg)
+            seq = load_sequence(seq_dir)
+            # Under the sequence's own name, which is where its results are written.
+            done = out / seq.name
+            if results_complete(done):
+                fingerprint = read_json(done / "result.json").get("data_fingerprint")
+                if fingerprint not in (None, seq.fingerprint()):
+                    raise ValueError(f"{done}: fitted on other data than {seq_dir} (data fingerprint differs); "
+                                     "use another --out or remove it")
+                continue
+            result = fit_sequence(seq, method, cfg)
             write_results(out, result, overwrite=True)
         except Exception as exc:  # noqa: BLE001 - one bad sequence must not stop the run
             failures.append({"sequence": seq_dir.name, "error": f"{type(exc).__name__}: {exc}",
