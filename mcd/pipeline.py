@@ -28,6 +28,7 @@ from mcd.contacts import (
     temporal_mean,
 )
 from mcd.stages.config import Stage1Config
+from mcd.stages.inputs import check_scene_scale
 from mcd.stages.stage1 import Stage1Result, fit_stage1
 from mcd.stages.raycast_contacts import world_to_camera_scene
 from mcd.stages.report import FrameReport, merge_reports
@@ -98,6 +99,7 @@ class FitInputs:
 
 
 def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
+    check_scene_scale(seq.scene, f"sequence {seq.name!r}")
     cam = seq.camera
     w2c = np.asarray(cam.world_to_camera, dtype=np.float64)
     masks = np.stack([np.asarray(f.person_mask, dtype=bool) for f in seq.frames])

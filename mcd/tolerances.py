@@ -10,6 +10,11 @@ EPS_AREA = 1e-12
 #: Two vertices closer than this are merged when cleaning a mesh (m).
 MERGE_DISTANCE = 1e-7
 
+# --- fit inputs (mcd.stages.inputs)
+#: A scene whose largest extent lies outside this range (m) is refused as not in metres: a room measures
+#: 1-50 m, the same room in millimetres thousands.
+SCENE_EXTENT_RANGE_M = (0.2, 200.0)
+
 # --- camera (mcd.camera)
 #: Depths below this are clamped before the perspective division (m); keeps points at or behind the camera finite.
 MIN_PROJECT_DEPTH = 1e-3

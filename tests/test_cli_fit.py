@@ -71,7 +71,7 @@ def test_fit_refuses_foreign_folders_and_writes_nothing_first(dataset, tmp_path,
         fit.fit_dataset(dataset, "smplifyx", out, fit.FitConfig(), progress=False)
     assert not (out / "run.json").exists()
     # Data that does not exist: no results folder is started.
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="nowhere: no such file or directory"):
         fit.fit_dataset(tmp_path / "nowhere", "smplifyx", tmp_path / "new", fit.FitConfig(), progress=False)
     assert not (tmp_path / "new").exists()
 
@@ -97,3 +97,14 @@ def test_resume_checks_the_data_and_the_sequence_name(dataset, tmp_path, monkeyp
     write_results(out, _truth_result(seq, "0" * 64), overwrite=True)
     failures = fit.fit_dataset(renamed / "renamed", "smplifyx", out, cfg, progress=False)
     assert len(failures) == 1 and "fitted on other data" in failures[0]["error"]
+
+
+def test_a_scene_in_millimetres_is_refused(tmp_path):
+    import dataclasses
+
+    from mcd.pipeline import FitConfig, fit_sequence
+
+    seq = seated_sequence(T=2)
+    mm = dataclasses.replace(seq, scene=dataclasses.replace(seq.scene, vertices=seq.scene.vertices * 1000.0))
+    with pytest.raises(ValueError, match=r"sequence 'seated': scene extent .* expected metres.*millimetres"):
+        fit_sequence(mm, "smplifyx", FitConfig())

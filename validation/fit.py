@@ -18,6 +18,9 @@ def iter_sequence_dirs(data: Path) -> list[Path]:
     from mcd.io import read_dataset
     from mcd.io.prox import is_prox_recording
 
+    if not data.exists():
+        raise ValueError(f"{data}: no such file or directory (expected a dataset folder, a sequence folder "
+                         "or a PROX-style recording)")
     if is_prox_recording(data) or (data / "sequence.json").is_file():
         return [data]
     return read_dataset(data)

@@ -11,6 +11,7 @@ import torch
 
 from mcd.body.base import BodyModel, BodyParams
 from mcd.io.structures import SceneMesh
+from mcd.tolerances import SCENE_EXTENT_RANGE_M
 
 __all__ = ["SequenceInputs", "as_tensor", "check_contact_probs", "check_model_and_params", "check_sequence_inputs",
            "confident_keypoints"]
@@ -43,6 +44,18 @@ def check_model_and_params(body_model, params, params_name: str = "stage1_params
         raise TypeError(f"body_model: expected a BodyModel, got {type(body_model).__name__}")
     if not isinstance(params, BodyParams):
         raise TypeError(f"{params_name}: expected BodyParams, got {type(params).__name__}")
+
+
+def check_scene_scale(scene: SceneMesh, where: str) -> None:
+    """Raise ValueError unless the scene (``where`` names it) measures like a scene in metres."""
+    v = np.asarray(scene.vertices, dtype=np.float64)
+    extent = float(np.max(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
+    lo, hi = SCENE_EXTENT_RANGE_M
+    if not lo <= extent <= hi:
+        hint = (" (a scene in millimetres measures thousands: scale its vertices by 0.001)" if extent > hi
+                else " (is it in kilometres, or a single small object?)")
+        raise ValueError(f"{where}: scene extent {extent:.4g} along its largest axis; expected metres, "
+                         f"{lo}-{hi}{hint}")
 
 
 def check_sequence_inputs(stage1_params, keypoints, scene_cam, K, dist, body_model,
