@@ -108,3 +108,27 @@ def test_a_scene_in_millimetres_is_refused(tmp_path):
     mm = dataclasses.replace(seq, scene=dataclasses.replace(seq.scene, vertices=seq.scene.vertices * 1000.0))
     with pytest.raises(ValueError, match=r"sequence 'seated': scene extent .* expected metres.*millimetres"):
         fit_sequence(mm, "smplifyx", FitConfig())
+
+
+def test_a_run_of_mostly_failed_frames_warns_and_strict_exits_3(tmp_path, capsys):
+    from mcd.io import write_dataset_manifest, write_sequence
+
+    seq = seated_sequence(T=2, name="blind")
+    for f in seq.frames:
+        f.keypoints = np.zeros_like(np.asarray(f.keypoints))  # a detector that saw nobody
+    data = tmp_path / "data"
+    write_sequence(data, seq)
+    write_dataset_manifest(data, config={"fixture": "blind"}, seed=0)
+    assert main(["fit", str(data), "--method", "smplifyx", "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: smplifyx: 2 of 2 frames failed or fell back (no_keypoints 2)" in err
+    assert main(["fit", str(data), "--method", "smplifyx", "--out", str(tmp_path / "b"), "--strict"]) == 3
+    assert "--strict" in capsys.readouterr().err
+    assert (tmp_path / "b" / "blind" / "result.json").is_file()  # written all the same
+
+
+def test_evaluate_errors_are_one_line_with_exit_2(dataset, tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["evaluate", str(dataset), str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no results in this folder" in err[0]

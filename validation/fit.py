@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import sys
 import traceback
+from collections import Counter
 from pathlib import Path
 
 from tqdm import tqdm
 
 from mcd.config import config_to_dict
 from mcd.io import Sequence, list_results, package_versions, results_complete, write_results
+from mcd.io.results import degraded_reasons
 from mcd.io._files import read_json, write_json
 from mcd.pipeline import FitConfig, fit_sequence
 
@@ -35,6 +37,20 @@ def load_sequence(path: Path) -> Sequence:
     return read_sequence(path, load_frames="lazy")
 
 
+class StrictRefusal(RuntimeError):
+    """``--strict``: the run finished, but most of its frames failed or fell back (exit code 3)."""
+
+
+#: A run whose share of degraded frames exceeds this gets a warning (an error with ``strict``).
+DEGRADED_SHARE_WARN = 0.5
+
+
+def _degraded_summary(counts: Counter, degraded: int, frames: int, method: str) -> str:
+    reasons = ", ".join(f"{reason} {n}" for reason, n in counts.most_common())
+    return (f"{method}: {degraded} of {frames} frames failed or fell back ({reasons}); see diagnostics.json "
+            "of each sequence")
+
+
 def _check_resumable(out: Path, run: dict) -> None:
     """Raise ValueError unless ``out`` is new, or was written by the same run (its run.json)."""
     previous = out / "run.json"
@@ -52,12 +68,16 @@ def _check_resumable(out: Path, run: dict) -> None:
                          "but no run.json, so the run that wrote them is unknown; use another --out or remove them")
 
 
-def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bool = True) -> list[dict]:
+def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bool = True,
+                strict: bool = False) -> list[dict]:
     """Fit every sequence not already done; a failing sequence is recorded and skipped.
 
     Resuming needs the same method, config and seed as the run that wrote ``out`` (its run.json),
     and results fitted on the same data (their data fingerprint); anything else raises ValueError
     instead of mixing results of two runs in one folder. Nothing is written before the data is found.
+    When more than DEGRADED_SHARE_WARN of the frames fitted now failed or fell back (flags of
+    ``mcd.io.results.DEGRADED_FLAGS``) a warning with the counts per reason goes to stderr; with
+    ``strict`` that is a StrictRefusal (the results are written all the same).
     """
     run = {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed}
     dirs = iter_sequence_dirs(data)
@@ -65,6 +85,8 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "run.json", {**run, "package_versions": package_versions(), "data": str(data)})
     failures = []
+    reasons: Counter = Counter()
+    frames = degraded = 0
     for seq_dir in tqdm(dirs, desc=f"mcd fit {method}", disable=not progress, file=sys.stderr):
         try:
             seq = load_sequence(seq_dir)
@@ -78,9 +100,18 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
                 continue
             result = fit_sequence(seq, method, cfg)
             write_results(out, result, overwrite=True)
+            for d in result.diagnostics:
+                bad = degraded_reasons(d["flags"])
+                frames, degraded = frames + 1, degraded + bool(bad)
+                reasons.update(f.split(":")[0] for f in bad)
         except Exception as exc:  # noqa: BLE001 - one bad sequence must not stop the run
             failures.append({"sequence": seq_dir.name, "error": f"{type(exc).__name__}: {exc}",
                              "traceback": traceback.format_exc(limit=8)})
             print(f"[mcd fit] {seq_dir.name}: FAILED ({type(exc).__name__}: {exc})", file=sys.stderr)
     write_json(out / "failures.json", failures)
+    if frames and degraded > DEGRADED_SHARE_WARN * frames:
+        message = _degraded_summary(reasons, degraded, frames, method)
+        if strict:
+            raise StrictRefusal(message)
+        print(f"[mcd fit] warning: {message}", file=sys.stderr)
     return failures

@@ -49,6 +49,14 @@ FLAG_FALLBACK_STAGE1 = "fallback_stage1"  # a later stage failed; the Stage-1 bo
 FLAG_FAILED = "failed"  # the method produced no meaningful estimate for this frame
 #: Frames carrying any of these flags count as failed frames in evaluation.
 FAILED_FLAGS = frozenset({FLAG_NO_KEYPOINTS, FLAG_FAILED})
+#: Flags (or flag prefixes, before ":") of frames that failed or fell back to a weaker estimate:
+#: ``mcd fit`` warns when most frames of a run carry one.
+DEGRADED_FLAGS = frozenset({FLAG_NO_KEYPOINTS, FLAG_FAILED, FLAG_FALLBACK_STAGE1, "stage2_fallback", "diverged"})
+
+
+def degraded_reasons(flags) -> list[str]:
+    """The flags of one frame that say it failed or fell back (``DEGRADED_FLAGS``, by prefix)."""
+    return sorted({f for f in flags if f.split(":")[0] in DEGRADED_FLAGS})
 
 _BODY_SPECS = (
     ArraySpec("joints", ("T", "J", 3), np.float32, "fiu", optional=True),

@@ -46,7 +46,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:  # every write is atomic: a rerun resumes
+        print(f"[mcd {args.command}] interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

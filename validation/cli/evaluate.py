@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from mcd.io._files import write_json
@@ -19,7 +20,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    report = evaluate(args.data, args.results, allow_partial=args.allow_partial)
+    try:
+        report = evaluate(args.data, args.results, allow_partial=args.allow_partial)
+    except ValueError as exc:  # DatasetFormatError included: it names the file and field
+        print(f"[mcd evaluate] {exc}", file=sys.stderr)
+        return 2
     print(format_table(report))
     for method, names in report["missing"].items():
         print(f"[mcd evaluate] {method}: scored without {len(names)} sequence(s): {', '.join(names)}")

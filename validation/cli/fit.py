@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mcd.config import config_from_dict, load_config_file
 from mcd.pipeline import METHODS, FitConfig
-from validation.fit import fit_dataset
+from validation.fit import StrictRefusal, fit_dataset
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -17,6 +17,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="results folder")
     p.add_argument("--config", type=Path, help="YAML/JSON overrides of the FitConfig")
     p.add_argument("--seed", type=int, help="overrides config.seed")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 3 when most frames failed or fell back (a warning otherwise; docs/errors.md)")
     p.set_defaults(func=run)
 
 
@@ -30,10 +32,13 @@ def build_config(config_file: Path | None, seed: int | None) -> FitConfig:
 def run(args: argparse.Namespace) -> int:
     cfg = build_config(args.config, args.seed)
     try:
-        failures = fit_dataset(args.data, args.method, args.out, cfg)
+        failures = fit_dataset(args.data, args.method, args.out, cfg, strict=args.strict)
     except ValueError as exc:
         print(f"[mcd fit] {exc}", file=sys.stderr)
         return 2
+    except StrictRefusal as exc:
+        print(f"[mcd fit] --strict: {exc}; results in {args.out}", file=sys.stderr)
+        return 3
     print(f"[mcd fit] results in {args.out}" + (f"; {len(failures)} sequence(s) failed, see "
                                                   f"{args.out / 'failures.json'}" if failures else ""))
     return 1 if failures else 0
