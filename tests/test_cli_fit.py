@@ -40,11 +40,16 @@ def test_fit_and_evaluate_smplifyx_end_to_end(dataset, tmp_path):
     assert (out / "seated" / "body_params.npz").read_bytes() == before
 
 
-def test_fit_rejects_an_unknown_config_key(dataset, tmp_path):
+def test_fit_rejects_an_unknown_config_key_and_a_file_as_out(dataset, tmp_path, capsys):
     cfg = tmp_path / "bad.json"
     cfg.write_text(json.dumps({"stage1": {"rho_pix": 3}}))
-    with pytest.raises(ValueError, match="stage1.rho_pix"):
-        main(["fit", str(dataset), "--method", "smplifyx", "--out", str(tmp_path / "r"), "--config", str(cfg)])
+    assert main(["fit", str(dataset), "--method", "smplifyx", "--out", str(tmp_path / "r"), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "stage1.rho_pix" in err[0]
+    assert not (tmp_path / "r").exists()
+    (tmp_path / "file").write_text("x")
+    assert main(["fit", str(dataset), "--method", "smplifyx", "--out", str(tmp_path / "file")]) == 2
+    assert "--out is a file" in capsys.readouterr().err
 
 
 def _truth_result(seq, fingerprint):

@@ -80,6 +80,8 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
     ``strict`` that is a StrictRefusal (the results are written all the same).
     """
     run = {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed}
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: --out is a file; expected a results folder (new, or written by mcd fit)")
     dirs = iter_sequence_dirs(data)
     _check_resumable(out, run)
     out.mkdir(parents=True, exist_ok=True)

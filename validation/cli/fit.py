@@ -30,8 +30,8 @@ def build_config(config_file: Path | None, seed: int | None) -> FitConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = build_config(args.config, args.seed)
     try:
+        cfg = build_config(args.config, args.seed)
         failures = fit_dataset(args.data, args.method, args.out, cfg, strict=args.strict)
     except ValueError as exc:
         print(f"[mcd fit] {exc}", file=sys.stderr)
