@@ -12,7 +12,8 @@ is refined in turn from the shipped setting while the others stay shipped:
   ``proxy_subdivisions``: spheres on every vertex of the body mesh subdivided once more;
 * ``settle_speed``, ``settle_force``: the settling loop's equilibrium tolerances;
 * ``sampling`` (not a refinement): another start of the proxy spheres' sampling, whose change is the
-  noise floor that the proxies put on the ground truth.
+  noise floor that a sampled proxy puts on the ground truth (0 by construction at the default
+  proxy, which samples nothing; use it with ``--base n_spheres=2000``).
 
 Each level is compared with the next finer level of its axis over the region that the finer one
 moves more than 5 mm (``synth.physics.convergence``): mean and p95 change of the deformed surface,
@@ -185,6 +186,17 @@ def plot(rows: list[dict], path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _parse(text: str, examples: list):
+    """A command-line level as the type of the axis' other levels ("None" for None)."""
+    if text == "None":
+        return None
+    kinds = {type(v) for v in examples if v is not None}
+    for kind in (int, float, str):
+        if kind in kinds:
+            return kind(text)
+    return int(text) if text.isdigit() else text
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--types", nargs="*", default=list(TYPES), choices=TYPES)
@@ -196,6 +208,8 @@ def main() -> None:
     ap.add_argument("--render", type=Path, nargs="*", help="print the tables of saved --json files, simulate nothing")
     ap.add_argument("--plot", type=Path)
     args = ap.parse_args()
+    if args.frames < 1:
+        ap.error(f"--frames: expected at least 1, got {args.frames}")
     if args.render:
         rendered = []
         for path in args.render:
@@ -208,14 +222,13 @@ def main() -> None:
         return
     for spec in args.levels:
         axis, _, values = spec.partition("=")
-        kind = type(AXES[axis][1][0])
-        AXES[axis] = (AXES[axis][0], [kind(v) for v in values.split(",")])
+        AXES[axis] = (AXES[axis][0], [_parse(v, AXES[axis][1]) for v in values.split(",")])
     base = SimConfig()
     for spec in args.base:
         path, _, value = spec.partition("=")
         head, _, rest = path.partition(".")
         current = getattr(getattr(base, head), rest) if rest else getattr(base, head)
-        base = with_value(base, path, value if isinstance(current, str) else type(current)(value))
+        base = with_value(base, path, _parse(value, [current]))
     body = load_body_model("anny", "full")
     print(f"load average {os.getloadavg()[0]:.1f}, {args.frames} frames per run")
     def save(rows):

@@ -262,6 +262,7 @@ def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> Me
     cfg = cfg or FitConfig()
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
+    fingerprint = seq.fingerprint()  # of the inputs as given, before any stage touches them
     start = time.perf_counter()
     inputs = prepare_inputs(seq, cfg)
     out = METHODS[method](inputs, cfg)
@@ -282,4 +283,4 @@ def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> Me
         method=method, sequence=seq.name, body=_params_to_np(inputs.body_model, out.params),
         diagnostics=diagnostics, config={"method": method, **config_to_dict(cfg)}, seed=cfg.seed,
         package_versions=package_versions(), scene_vertices=out.scene_vertices, coord_frame="camera",
-        body_contacts=out.body_contacts, data_fingerprint=seq.fingerprint(), **hits)
+        body_contacts=out.body_contacts, data_fingerprint=fingerprint, **hits)

@@ -46,6 +46,11 @@ def test_fingerprint_is_of_the_inputs_and_survives_the_files(data, tmp_path):
     assert moved.fingerprint() != seq.fingerprint()
     # The ground truth is not an input: a sequence without it has the same fingerprint.
     assert dataclasses.replace(seq, gt=None).fingerprint() == seq.fingerprint()
+    # Field dtypes do not matter: integer intrinsics in memory hash as the floats a file holds.
+    K_int = np.rint(seq.camera.K).astype(int)
+    a = dataclasses.replace(seq, camera=dataclasses.replace(seq.camera, K=K_int))
+    b = dataclasses.replace(seq, camera=dataclasses.replace(seq.camera, K=K_int.astype(np.float64)))
+    assert a.fingerprint() == b.fingerprint()
 
 
 def test_results_of_other_data_are_refused(data, tmp_path):
@@ -67,6 +72,8 @@ def test_partial_and_empty_results_folders(data, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no results in this folder"):
         evaluate(data, [tmp_path / "empty"])
+    # Scoring partially (bench, stress), a method whose every fit failed is left out, not fatal.
+    assert evaluate(data, [tmp_path / "empty", out], allow_partial=True)["methods"].keys() == {"truth"}
 
 
 def test_results_without_a_fingerprint_are_scored_with_a_warning(data, tmp_path, capsys):

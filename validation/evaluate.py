@@ -217,7 +217,7 @@ def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False)
     (``Sequence.fingerprint``) differs from its sequence's is refused (another dataset's results
     carry the same sequence names). A results folder with no results is refused, and so is a
     method without results for some sequences unless ``allow_partial`` (the missing ones are
-    listed under "missing" either way). Results written before fingerprints existed are scored
+    listed under "missing" either way; with it, an empty folder is skipped). Results written before fingerprints existed are scored
     with a warning on stderr.
     """
     sequences = {s.name: s for s in _load_sequences(Path(data))}
@@ -231,6 +231,8 @@ def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False)
             raise ValueError(f"{root}: expected a results folder written by mcd fit, not a file")
         dirs = list_results(root) if not (Path(root) / "result.json").is_file() else [Path(root)]
         if not dirs:
+            if allow_partial:  # every fit of this method failed; its caller recorded why
+                continue
             raise ValueError(f"{root}: no results in this folder (expected <sequence>/result.json written by mcd fit)")
         for d in dirs:
             if d.name not in sequences:
@@ -240,7 +242,9 @@ def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False)
             if result.data_fingerprint is None:
                 unverified.append(d)
             else:
-                expected = fingerprints.setdefault(seq.name, seq.fingerprint())
+                if seq.name not in fingerprints:
+                    fingerprints[seq.name] = seq.fingerprint()
+                expected = fingerprints[seq.name]
                 if result.data_fingerprint != expected:
                     raise ValueError(f"{d}: fitted on other data than sequence {seq.name!r} of {data} (data "
                                      f"fingerprint {result.data_fingerprint[:12]}... against {expected[:12]}...): "

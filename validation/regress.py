@@ -294,7 +294,7 @@ def run_regress(baseline_path: str | Path = DEFAULT_BASELINE, update: bool = Fal
             failed = fit_dataset(data_dir, method, root / method, cfg, progress=progress)
             failures += [{"method": method, **f} for f in failed]
             roots.append(root / method)
-        report = evaluate(data_dir, roots)
+        report = evaluate(data_dir, roots, allow_partial=True)  # a failed fit fails the frames check
     for f in failures:
         print(f"[mcd regress] {f['method']} failed on {f['sequence']}: {f['error']}", file=sys.stderr)
     if update:

@@ -144,12 +144,14 @@ class Sequence:
         h.update(f"{self.name}\0{self.num_frames}\0{float(self.fps)!r}\0".encode())
         c = self.camera
         h.update(f"{int(c.width)}x{int(c.height)}\0".encode())
-        arrays = (c.K, c.dist, c.world_to_camera, self.scene.vertices, self.scene.faces, self.scene.labels,
-                  self.scene.deformable, self.keypoints_array())
-        for a in arrays:
-            a = np.ascontiguousarray(a, dtype=np.float64 if np.asarray(a).dtype.kind == "f" else np.int64)
+        # One dtype per field, whatever the caller holds: files store keypoints as float32.
+        keypoints = np.asarray(self.keypoints_array(), np.float32).astype(np.float64)
+        floats = (c.K, c.dist, c.world_to_camera, self.scene.vertices, keypoints)
+        ints = (self.scene.faces, self.scene.labels, self.scene.deformable)
+        for a, dtype in [(a, "<f8") for a in floats] + [(a, "<i8") for a in ints]:
+            a = np.ascontiguousarray(a, dtype=dtype)
             h.update(f"{a.shape}\0".encode())
-            h.update(a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes())
+            h.update(a.tobytes())
         return h.hexdigest()
 
     def keypoints_array(self) -> np.ndarray:

@@ -49,6 +49,8 @@ def check_model_and_params(body_model, params, params_name: str = "stage1_params
 def check_scene_scale(scene: SceneMesh, where: str) -> None:
     """Raise ValueError unless the scene (``where`` names it) measures like a scene in metres."""
     v = np.asarray(scene.vertices, dtype=np.float64)
+    if not np.isfinite(v).all():
+        raise ValueError(f"{where}: scene vertices contain non-finite values")
     extent = float(np.max(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
     lo, hi = SCENE_EXTENT_RANGE_M
     if not lo <= extent <= hi:
