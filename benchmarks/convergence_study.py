@@ -66,20 +66,24 @@ AXES = {
 TYPES = ("stool", "sofa", "bed", "beanbag")
 
 
-def with_value(config: SimConfig, path: str, value):
-    """``config`` with the dotted field ``path`` set to ``value``; ``sim_seed``: (config, seed)."""
-    if path == "sim_seed":
-        return config, value
+def with_value(config: SimConfig, path: str, value) -> SimConfig:
+    """``config`` with the dotted field ``path`` set to ``value``."""
     head, _, rest = path.partition(".")
     if not rest:
         return dataclasses.replace(config, **{head: value})
     return dataclasses.replace(config, **{head: with_value(getattr(config, head), rest, value)})
 
 
-def simulate_level(furniture_type: str, frames: int, config, body) -> dict:
-    """One simulation (``config``: a SimConfig, or (SimConfig, proxy sampling seed)); its last frame
-    and figures, or the reason it failed."""
-    config, sim_seed = config if isinstance(config, tuple) else (config, 0)
+def level_setting(base: SimConfig, path: str, value) -> tuple[SimConfig, int]:
+    """(SimConfig, proxy sampling seed) of one level: ``base`` refined at ``path``; the seed is the
+    ``sim_seed`` axis' own value, 0 on every other axis."""
+    return (base, value) if path == "sim_seed" else (with_value(base, path, value), 0)
+
+
+def simulate_level(furniture_type: str, frames: int, setting: tuple[SimConfig, int], body) -> dict:
+    """One simulation of ``setting`` (SimConfig, proxy sampling seed); its last frame and figures,
+    or the reason it failed."""
+    config, sim_seed = setting
     c0 = time.process_time()
     try:
         build, gt, wall = run(furniture_type, frames, 0.03, body, config=config, sim_seed=sim_seed)
@@ -103,22 +107,22 @@ def study(types, axes, frames: int, body, base: SimConfig | None = None, log=pri
     shipped_base = base == SimConfig()
     rows = []
     for ft in types:
-        shipped = None
+        base_run = None  # the base setting is a level of every axis: simulated once per type
         for axis in axes:
             path, levels = AXES[axis]
+            is_base = [level_setting(base, path, v) == (base, 0) for v in levels]
             runs = []
-            for value in levels:
-                config = with_value(base, path, value)
-                if config in (base, (base, 0)) and shipped is not None:
-                    runs.append(shipped)
+            for value, at_base in zip(levels, is_base):
+                if at_base and base_run is not None:
+                    runs.append(base_run)
                     continue
                 log(f"  {ft} {axis}={value} ...")
-                runs.append(simulate_level(ft, frames, config, body))
-                if config in (base, (base, 0)):
-                    shipped = runs[-1]
+                runs.append(simulate_level(ft, frames, level_setting(base, path, value), body))
+                if at_base:
+                    base_run = runs[-1]
             for i, (value, r) in enumerate(zip(levels, runs)):
-                is_base = with_value(base, path, value) in (base, (base, 0))
-                row = {"type": ft, "axis": axis, "level": value, "base": is_base, "shipped": is_base and shipped_base}
+                row = {"type": ft, "axis": axis, "level": value, "base": is_base[i],
+                       "shipped": is_base[i] and shipped_base}
                 row.update({k: v for k, v in r.items() if k not in ("rest", "soft", "last")})
                 finer = runs[i + 1] if i + 1 < len(runs) else None
                 if "error" not in r and finer is not None and "error" not in finer:
@@ -130,17 +134,21 @@ def study(types, axes, frames: int, body, base: SimConfig | None = None, log=pri
     return rows
 
 
-def format_row(row: dict) -> str:
+def level_label(row: dict, shipped: str = " (shipped)", base: str = " (base)") -> str:
+    """A row's level as the tables print it, tagged when it is the shipped or the base setting."""
     level = {"proxies": "every vertex", "proxy_subdivisions": "auto"}.get(row["axis"]) if row["level"] is None \
         else row["level"]
-    row = dict(row, level=level)
+    return f"{level}{shipped if row['shipped'] else base if row.get('base') else ''}"
+
+
+def format_row(row: dict) -> str:
+    row = dict(row, level=level_label(row))
     if "error" in row:
         return f"| {row['type']} | {row['axis']} | {row['level']} | failed: {row['error'][:120]} | | | | | | |"
     ch = row.get("change")
     change = (f"{1e3 * ch['mean']:.2f} / {1e3 * ch['p95']:.2f} | {1e3 * ch['displacement']:.1f} | "
               f"{100 * ch['relative']:.1f} % {'yes' if ch['within'] else '**no**'}") if ch else "(finest) | | "
-    tag = " (shipped)" if row["shipped"] else " (base)" if row.get("base") else ""
-    return (f"| {row['type']} | {row['axis']} | {row['level']}{tag} | {change} | "
+    return (f"| {row['type']} | {row['axis']} | {row['level']} | {change} | "
             f"{100 * row['sink']:.2f} | {row['force_ratio']:.3f} | {row['n_dof']} | {row['cpu_per_frame']:.2f} | "
             f"{row['certified']}/{row['frames']} |")
 
@@ -166,7 +174,7 @@ def plot(rows: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(nrows, cols, figsize=(3.4 * cols, 3.0 * nrows), squeeze=False)
     for a, axis in zip(ax.ravel(), axes):
         for ft in dict.fromkeys(r["type"] for r in rows):
-            pts = [(format_row(r).split(" | ")[2].replace(" (shipped)", "*"), 100 * r["change"]["relative"])
+            pts = [(level_label(r, shipped="*", base="*"), 100 * r["change"]["relative"])
                    for r in rows if r["axis"] == axis and r["type"] == ft and "change" in r]
             if pts:
                 a.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=ft)
@@ -178,7 +186,7 @@ def plot(rows: list[dict], path: Path) -> None:
     for a in ax[:, 0]:
         a.set_ylabel("change to next finer, % of displacement", fontsize=8)
     ax.ravel()[0].legend(fontsize=8)
-    fig.suptitle("level (* shipped) against its next finer level", fontsize=9)
+    fig.suptitle("level (* shipped or base) against its next finer level", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.png")
