@@ -29,7 +29,7 @@ $(STAMP_DEPS): pyproject.toml $(STAMP_APT)
 	@[ -x $(BIN)/python ] || $(PY) -m venv $(VENV)
 	@$(BIN)/pip install -q --upgrade pip
 	@$(BIN)/pip install -q torch==2.13.0
-	@$(BIN)/pip install -q -e '.[dev]'
+	@$(BIN)/pip install -q -e '.[dev,elastic]'
 	@$(BIN)/pip install -q --no-deps pyrender==0.1.45
 	@touch $@
 

@@ -1,8 +1,9 @@
 """The method registry: each method composes the stages into a MethodResult.
 
 Methods: ``smplifyx`` (Stage 1), ``mcd_s1s2`` (Stages 1+2),
-``mcd_full`` (Stages 1+2+3), ``prox`` and ``posa`` (baselines on the Stage-1
-start). All run in the camera frame; results are written with
+``mcd_full`` (Stages 1+2+3), ``mcd_elastic`` (Stages 1+2, then Stage 3's loop with an
+elastic model of the soft parts, weight support and one-sided soft hits; beyond the paper),
+``prox`` and ``posa`` (baselines on the Stage-1 start). All run in the camera frame; results are written with
 ``coord_frame="camera"`` (the evaluator maps them to the world).
 """
 from __future__ import annotations
@@ -37,6 +38,7 @@ from mcd.stages.stage2_result import Stage2Result
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.stage3 import run_stage3
 from mcd.stages.stage3_config import Stage3Config
+from mcd.stages.stage3_elastic import ElasticConfig, run_stage3_elastic
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class FitConfig(DictConfig):
     contacts: ContactsConfig = field(default_factory=ContactsConfig)
     stage2: Stage2Config = field(default_factory=Stage2Config)
     stage3: Stage3Config = field(default_factory=Stage3Config)
+    elastic: ElasticConfig = field(default_factory=ElasticConfig)
     prox: ProxConfig = field(default_factory=ProxConfig)
     posa: PosaConfig = field(default_factory=PosaConfig)
     seed: int = 0
@@ -191,22 +194,36 @@ def run_mcd_s1s2(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     return out
 
 
-def run_mcd_full(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
-    """MoCapDeform: Stages 1 + 2, then joint ARAP scene deformation and pose refinement."""
+def _refined(inputs: FitInputs, cfg: FitConfig, refine: Callable, stage: str) -> MethodOutput:
+    """Stages 1 + 2, then ``refine(s2, probs)`` (a Stage3Result), reported under ``stage``."""
     s1 = _stage1(inputs, cfg)
     start = time.perf_counter()
     probs = estimate_contacts(inputs, cfg, s1.params)
     s2 = _stage2(inputs, cfg, s1, probs)
     out = _stage2_output(s1, s2, probs)
-    s3 = run_stage3(s2, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
-                    cfg.stage3, cfg.stage2)
+    s3 = refine(s2, probs)
     out.params = s3.params
-    out.reports = merge_reports(out.reports, s3.frame_reports())
-    out.stage_seconds["stage3"] = float(s3.diagnostics.timings.total)
+    out.reports = merge_reports(out.reports, s3.frame_reports(stage))
+    out.stage_seconds[stage] = float(s3.diagnostics.timings.total)
     out.stage_seconds["contacts"] = (time.perf_counter() - start - out.stage_seconds["stage2"]
-                                     - out.stage_seconds["stage3"])
+                                     - out.stage_seconds[stage])
     out.scene_vertices = s3.scene_vertices
     return out
+
+
+def run_mcd_full(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
+    """MoCapDeform: Stages 1 + 2, then joint ARAP scene deformation and pose refinement."""
+    return _refined(inputs, cfg, lambda s2, probs: run_stage3(
+        s2, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model, cfg.stage3,
+        cfg.stage2), "stage3")
+
+
+def run_mcd_elastic(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
+    """Beyond the paper: Stages 1 + 2, then Stage 3's loop with the soft parts' elastic model, weight
+    support and one-sided soft hits (:mod:`mcd.stages.stage3_elastic`)."""
+    return _refined(inputs, cfg, lambda s2, probs: run_stage3_elastic(
+        s2, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
+        inputs.gravity_cam, cfg.elastic, cfg.stage2), "elastic")
 
 
 def _baseline_output(s1: Stage1Result, res: BaselineResult) -> MethodOutput:
@@ -243,6 +260,7 @@ METHODS: dict[str, Callable[[FitInputs, FitConfig], MethodOutput]] = {
     "smplifyx": run_smplifyx,
     "mcd_s1s2": run_mcd_s1s2,
     "mcd_full": run_mcd_full,
+    "mcd_elastic": run_mcd_elastic,
     "prox": run_prox_method,
     "posa": run_posa_method,
 }

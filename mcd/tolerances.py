@@ -7,6 +7,8 @@ Units follow docs/conventions.md: metres, radians, pixels for image quantities.
 EPS_LENGTH = 1e-9
 #: Smallest area treated as a non-degenerate triangle (m^2).
 EPS_AREA = 1e-12
+#: Smallest volume treated as a non-degenerate tetrahedron (m^3).
+EPS_VOLUME = 1e-18
 #: Two vertices closer than this are merged when cleaning a mesh (m).
 MERGE_DISTANCE = 1e-7
 
@@ -32,6 +34,14 @@ ARAP_ENERGY_RTOL = 1e-5
 RAYCAST_BODY_LAYER_TOL = 1e-2
 #: Body-surface crossings of one ray closer than this (m) are one crossing (a ray through a shared edge).
 RAYCAST_DUPLICATE_HIT_TOL = 1e-4
+
+# --- elastic soft parts (mcd.elastic)
+#: A contact solve ends when no surface node of a soft part lies deeper than this inside the body (m).
+ELASTIC_CONTACT_TOL = 1e-3
+#: Surface nodes this close to the body (m) are linearised as potential contacts.
+ELASTIC_CONTACT_REACH = 0.02
+#: A body deep in a soft part's rest surface is lowered onto it in steps of at most this (m).
+ELASTIC_CONTACT_STEP = 0.02
 
 # --- synthetic ground truth (synth.physics)
 #: Body and scene vertices closer than this (m) are labelled in contact (issue 3: 1 cm).

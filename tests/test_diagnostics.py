@@ -18,6 +18,7 @@ from mcd.stages.stage1 import (FLAG_DEPTH_FALLBACK, FLAG_DIVERGED, FLAG_FLIP_TRI
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.stage3_result import TERMS
 from mcd.stages.stage3_config import Stage3Config
+from mcd.stages.stage3_elastic import ElasticConfig, ElasticProblem
 from tests.fixtures import seated_sequence
 
 _STAGE2_TERMS = ("reprojection", "obs", "un", "rigid_pen", "temporal_transl", "temporal_orient", "temporal_pose",
@@ -31,6 +32,7 @@ EXPECTED_LOSSES = {
     "smplifyx": _STAGE1,
     "mcd_s1s2": _STAGE1 | {f"stage2_{k}" for k in _STAGE2_TERMS},
     "mcd_full": _STAGE1 | {f"stage2_{k}" for k in _STAGE2_TERMS} | {f"stage3_{k}" for k in TERMS},
+    "mcd_elastic": _STAGE1 | {f"stage2_{k}" for k in _STAGE2_TERMS} | {f"elastic_{k}" for k in ElasticProblem.TERMS},
     "prox": _STAGE1 | {f"prox_{k}" for k in _BASELINE_TERMS},
     "posa": _STAGE1 | {f"posa_{k}" for k in _BASELINE_TERMS},
 }
@@ -47,6 +49,8 @@ ALLOWED_FLAGS = {
     "mcd_full": _STAGE1_FLAGS | _STAGE2_FLAGS | {f"stage3_{f}" for f in ("no_deformable_contact",
                                                                          "unanchored_movable_area",
                                                                          "stage2_fallback")},
+    "mcd_elastic": _STAGE1_FLAGS | _STAGE2_FLAGS | {f"elastic_{f}" for f in ("no_deformable_contact",
+                                                                             "stage2_fallback")},
     "prox": _STAGE1_FLAGS | {f"prox_{f}" for f in _BASELINE_FLAGS},
     "posa": _STAGE1_FLAGS | {f"posa_{f}" for f in _BASELINE_FLAGS},
 }
@@ -61,6 +65,7 @@ def results():
     cfg = FitConfig(stage1=Stage1Config(anneal=quick, camera_iterations=3, shape_iterations=2),
                     stage2=Stage2Config(transl_iterations=3, full_iterations=2, rescale_iterations=2),
                     stage3=Stage3Config(iterations=2, arap_every=1),
+                    elastic=ElasticConfig(refine=Stage3Config(iterations=2, arap_every=1)),
                     prox=ProxConfig(iterations=2), posa=PosaConfig(iterations=2))
     return {m: fit_sequence(seq, m, cfg) for m in METHODS}
 
@@ -80,5 +85,5 @@ def test_diagnostics_keys(results, method):
         assert not any(re.match(r"^(\w+?_)\1", k) for k in frame["losses"])  # no doubled prefix
         assert frame["flags"] == sorted(set(frame["flags"]))
         assert set(frame["flags"]) <= ALLOWED_FLAGS[method]
-    if method in ("mcd_s1s2", "mcd_full"):
+    if method in ("mcd_s1s2", "mcd_full", "mcd_elastic"):
         assert "stage2_fallback:no_mask" in res.diagnostics[1]["flags"]

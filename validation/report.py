@@ -41,9 +41,9 @@ from validation.evaluate import params_np_to_torch
 from validation.metrics import DEFORMED_REGION_THRESHOLD
 
 #: Row order and names of the paper's Tables 1-2; other registered methods follow in name order.
-TABLE_ORDER = ("smplifyx", "prox", "posa", "mcd_s1s2", "mcd_full")
+TABLE_ORDER = ("smplifyx", "prox", "posa", "mcd_s1s2", "mcd_full", "mcd_elastic")
 DISPLAY_NAMES = {"smplifyx": "SMPLify-X", "prox": "PROX", "posa": "POSA", "mcd_s1s2": "MoCapDeform (s1+s2)",
-                 "mcd_full": "MoCapDeform (full)"}
+                 "mcd_full": "MoCapDeform (full)", "mcd_elastic": "MoCapDeform + elastic (beyond the paper)"}
 #: (metrics key, column head, lower is better) of the paper's table.
 PAPER_COLUMNS = (("pje_mm", "PJE", True), ("v2v_mm", "V2V", True), ("pa_pje_mm", "p.PJE", True),
                  ("pa_v2v_mm", "p.V2V", True), ("non_collision_pct", "non-col", False))

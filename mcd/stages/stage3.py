@@ -61,7 +61,7 @@ from mcd.stages.stage2_result import Stage2Result
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.stage3_config import Stage3Config
 
-__all__ = ["Stage3Problem", "run_stage3"]
+__all__ = ["Stage3Problem", "run_stage3", "solve_stage3", "stage3_start"]
 
 # ----------------------------------------------------------------------------- the problem
 class Stage3Problem:
@@ -75,7 +75,13 @@ class Stage3Problem:
     Per-frame state (T entries each): frames (the deformed scenes), obs_target ((M, 3) E_obs targets
     or None), un_ids ((U,) E_un body vertices), un_target and pen (their current nearest deformed
     points), candidates (body vertices ever tested for collision or control).
+
+    A subclass changes how the scene deforms (:meth:`_build_frames`, :meth:`_deform`) and may add
+    per-frame terms (:meth:`chunk_terms`, named in ``TERMS``); :func:`solve_stage3` drives any of them.
     """
+
+    #: The per-frame terms of the energy, in report order; "total" is their sum.
+    TERMS = TERMS
 
     def __init__(self, params: BodyParams, keypoints, contact_probs, scene_cam: SceneMesh, K, dist,
                  body_model: BodyModel, config: Stage3Config | None = None,
@@ -117,8 +123,18 @@ class Stage3Problem:
                 self.un_ids.append(np.setdiff1d(np.flatnonzero(self.contact[t]), seen))
         self.obs_target = [torch.as_tensor(h.rest, dtype=dt) if h is not None else None for h in self.hits]
 
-        # Movable areas from the Stage-2 bodies; frames with equal areas share a region.
         verts0 = self.body_vertices(self.variables())
+        self._build_frames(verts0)
+        reach = max(cfg.pen_radius, cfg.movable_radius) + cfg.near_slack
+        self.candidates = self.scene.near_vertices(verts0, reach)
+        self.pen: list[_Targets | None] = [None] * T
+        self.un_target: list[_Targets | None] = [None] * T
+        self.control_log: list[list[int]] = [[] for _ in range(T)]
+        self.arap_log: list[list[int]] = [[] for _ in range(T)]
+
+    def _build_frames(self, verts0: np.ndarray) -> None:
+        """Movable areas from the Stage-2 bodies verts0 (T, V, 3); frames with equal areas share a region."""
+        cfg, cfg2, T = self.cfg, self.cfg2, self.T
         self.regions: dict[bytes, MovableRegion] = {}
         self.frames: list[FrameScene] = []
         self.n_unanchored = np.zeros(T, dtype=np.int64)
@@ -132,12 +148,6 @@ class Stage3Problem:
                 self.regions[key] = MovableRegion(self.scene, area.mask, cfg2.nearest, cfg.arap_min_weight,
                                                   cfg.solver_cache)
             self.frames.append(FrameScene(self.regions[key], cfg2.nearest))
-        reach = max(cfg.pen_radius, cfg.movable_radius) + cfg.near_slack
-        self.candidates = self.scene.near_vertices(verts0, reach)
-        self.pen: list[_Targets | None] = [None] * T
-        self.un_target: list[_Targets | None] = [None] * T
-        self.control_log: list[list[int]] = [[] for _ in range(T)]
-        self.arap_log: list[list[int]] = [[] for _ in range(T)]
 
     # ------------------------------------------------------------------ variables and bodies
     def variables(self) -> SequenceVariables:
@@ -278,7 +288,7 @@ class Stage3Problem:
                   for a in range(0, self.T, self.cfg.chunk_frames)]
         out = {k: torch.cat([c[k] for c in chunks]) for k in chunks[0]}
         out.update(self.temporal_terms(var))
-        out["total"] = sum(out[k] for k in TERMS[:-1])
+        out["total"] = sum(out[k] for k in self.TERMS[:-1])
         return out
 
     # ------------------------------------------------------------------ outputs
@@ -337,17 +347,27 @@ def run_stage3(
     Deterministic: same inputs and config, same result.
     """
     start = time.perf_counter()
+    params, hits = stage3_start(stage2, hits)
+    pb = Stage3Problem(params, keypoints, contact_probs, scene_cam, K, dist, body_model, config, stage2_config,
+                       hits, segmenter)
+    return solve_stage3(pb, start)
+
+
+def stage3_start(stage2: Stage2Result | BodyParams, hits: list[FrameHits] | None) -> tuple[BodyParams, list | None]:
+    """(params, hits) Stage 3 starts from: a Stage2Result's own, or BodyParams with the given hits."""
     if isinstance(stage2, Stage2Result):
         if hits is not None:
             raise ValueError("hits: pass None with a Stage2Result (its own hits are used)")
-        params, hits = stage2.params, stage2.hits
-    elif isinstance(stage2, BodyParams):
-        params = stage2
-    else:
-        raise TypeError(f"stage2: expected a Stage2Result or BodyParams, got {type(stage2).__name__}")
-    pb = Stage3Problem(params, keypoints, contact_probs, scene_cam, K, dist, body_model, config, stage2_config,
-                       hits, segmenter)
-    cfg = pb.cfg
+        return stage2.params, stage2.hits
+    if isinstance(stage2, BodyParams):
+        return stage2, hits
+    raise TypeError(f"stage2: expected a Stage2Result or BodyParams, got {type(stage2).__name__}")
+
+
+def solve_stage3(pb: Stage3Problem, start: float) -> Stage3Result:
+    """The alternation of scene updates and Adam steps on ``pb``'s energy; ``start``: when the run began
+    (``time.perf_counter()``), so the preparation counts in the timings."""
+    cfg, body_model = pb.cfg, pb.model
     t_prepare = time.perf_counter() - start
 
     var = pb.variables()
@@ -387,7 +407,8 @@ def run_stage3(
     t_pose = time.perf_counter() - t_loop - t_arap
 
     with torch.no_grad():
-        losses = {k: v.detach().cpu().numpy().astype(np.float64) for k, v in pb.terms(var).items()}
+        terms = pb.terms(var)
+        losses = {k: terms[k].detach().cpu().numpy().astype(np.float64) for k in pb.TERMS}
         final = var.params(0, pb.T).detach()
     for f in fields(BodyParams):
         if not torch.isfinite(getattr(final, f.name)).all():

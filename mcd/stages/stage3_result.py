@@ -45,8 +45,8 @@ class Stage3Diagnostics:
     n_colliding: (T,) body vertices colliding with the frame's final deformed mesh (normal test within
     pen_radius). n_flipped: (T,) triangles whose normal turned by more than 90 degrees;
     flipped_fraction: (T,) the same over all F scene triangles. max_displacement: (T,) metres.
-    losses: term name (``TERMS``) -> (T,) final weighted per-frame values (temporal terms of the
-    pair (t-1, t) on frame t). history: (iterations,) total energy per iteration.
+    losses: term name (``TERMS`` and the terms a Stage-3 variant adds) -> (T,) final weighted per-frame
+    values (temporal terms of the pair (t-1, t) on frame t). history: (iterations,) total energy per iteration.
     solver_builds, solver_reuses: ARAP factorisations computed and reused.
     n_clean_faces_removed: degenerate or duplicated scene triangles dropped by the cleaning.
     """
@@ -87,9 +87,10 @@ class Stage3Result:
     flags: list[list[str]]
     diagnostics: Stage3Diagnostics
 
-    def frame_reports(self) -> list[FrameReport]:
-        """T reports: flags "stage3_<flag>", losses "stage3_<term>" (``TERMS``, final weighted values)."""
+    def frame_reports(self, prefix: str = "stage3") -> list[FrameReport]:
+        """T reports: flags "<prefix>_<flag>", losses "<prefix>_<term>" (the problem's terms, final
+        weighted values)."""
         losses = self.diagnostics.losses
-        return [FrameReport(flags=[f"stage3_{f}" for f in self.flags[t]],
-                            losses={f"stage3_{k}": float(losses[k][t]) for k in TERMS})
+        return [FrameReport(flags=[f"{prefix}_{f}" for f in self.flags[t]],
+                            losses={f"{prefix}_{k}": float(v[t]) for k, v in losses.items()})
                 for t in range(len(self.deformed))]
