@@ -64,6 +64,8 @@ AXES = {
     "sampling": ("sim_seed", [0, 5000]),
 }
 TYPES = ("stool", "sofa", "bed", "beanbag")
+#: What simulate_level returns besides a row's figures: the meshes and the last frame's surfaces.
+SIMULATED = ("rest", "soft", "last", "mesh", "body_last")
 
 
 def with_value(config: SimConfig, path: str, value) -> SimConfig:
@@ -91,6 +93,7 @@ def simulate_level(furniture_type: str, frames: int, setting: tuple[SimConfig, i
         return {"error": f"{type(err).__name__}: {err}"}
     cert = gt.certificates[-1]
     return {"rest": build.mesh.vertices, "soft": build.mesh.deformable, "last": gt.scene_vertices[-1],
+            "mesh": build.mesh, "body_last": gt.vertices[-1],
             "sink": cert["sink"], "force_ratio": cert["force_ratio"], "n_dof": gt.sim_meta["n_dof"],
             "certified": sum(c["passed"] for c in gt.certificates), "frames": frames,
             "balanced": sum(c["balanced"] for c in gt.certificates), "torque_arm": cert["torque_arm"],
@@ -123,7 +126,7 @@ def study(types, axes, frames: int, body, base: SimConfig | None = None, log=pri
             for i, (value, r) in enumerate(zip(levels, runs)):
                 row = {"type": ft, "axis": axis, "level": value, "base": is_base[i],
                        "shipped": is_base[i] and shipped_base}
-                row.update({k: v for k, v in r.items() if k not in ("rest", "soft", "last")})
+                row.update({k: v for k, v in r.items() if k not in SIMULATED})
                 finer = runs[i + 1] if i + 1 < len(runs) else None
                 if "error" not in r and finer is not None and "error" not in finer:
                     row["change"] = surface_change(r["rest"], r["last"], finer["last"], r["soft"]).to_dict()

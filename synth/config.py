@@ -51,12 +51,15 @@ class SceneConfig(DictConfig):
     """furniture: furniture types cycled over the sequences (sequence i gets
     ``furniture[i % len]``). scene_occluders: add the recipe's table, cabinet and box.
     edge_length: soft-part mesh edge (m). random_materials: draw the soft materials from
-    ``synth.scenes.MATERIAL_RANGES`` instead of the defaults."""
+    ``synth.scenes.MATERIAL_RANGES`` instead of the defaults. young_scale: every soft part's Young's
+    modulus (drawn or default) multiplied by this (``mcd stress --axis stiffness``: ground truth
+    softer or stiffer than any estimator's prior assumes)."""
 
     furniture: tuple[str, ...] = field(default=FURNITURE, metadata=choices(*FURNITURE))
     scene_occluders: bool = True
     edge_length: float = field(default=0.03, metadata=bounds(0.01, 0.1))
     random_materials: bool = True
+    young_scale: float = field(default=1.0, metadata=bounds(0.05, 20.0))
 
 
 @dataclass(frozen=True)

@@ -93,9 +93,14 @@ def _build_scene(cfg: GeneratorConfig, plan: SequencePlan, rng):
     from synth.scenes import MATERIAL_RANGES, build_scene, default_recipe
 
     recipe = default_recipe(plan.furniture, occluders=cfg.scene.scene_occluders)
+    fields = _MATERIAL_FIELDS[plan.furniture]
     if cfg.scene.random_materials:
-        materials = {f: MATERIAL_RANGES[r].sample(rng) for f, r in _MATERIAL_FIELDS[plan.furniture].items()}
-        recipe = dataclasses.replace(recipe, furniture=dataclasses.replace(recipe.furniture, **materials))
+        materials = {f: MATERIAL_RANGES[r].sample(rng) for f, r in fields.items()}
+    else:
+        materials = {f: getattr(recipe.furniture, f) for f in fields}
+    if cfg.scene.young_scale != 1.0:
+        materials = {f: dataclasses.replace(m, young=m.young * cfg.scene.young_scale) for f, m in materials.items()}
+    recipe = dataclasses.replace(recipe, furniture=dataclasses.replace(recipe.furniture, **materials))
     return build_scene(recipe, edge_length=cfg.scene.edge_length)
 
 

@@ -50,7 +50,7 @@ ALLOWED_FLAGS = {
                                                                          "unanchored_movable_area",
                                                                          "stage2_fallback")},
     "mcd_elastic": _STAGE1_FLAGS | _STAGE2_FLAGS | {f"elastic_{f}" for f in ("no_deformable_contact",
-                                                                             "stage2_fallback")},
+                                                                             "stage2_fallback", "solve_failed")},
     "prox": _STAGE1_FLAGS | {f"prox_{f}" for f in _BASELINE_FLAGS},
     "posa": _STAGE1_FLAGS | {f"posa_{f}" for f in _BASELINE_FLAGS},
 }

@@ -85,3 +85,20 @@ def test_results_without_a_fingerprint_are_scored_with_a_warning(data, tmp_path,
     with pytest.raises(ValueError, match="data_fingerprint"):
         write_results(tmp_path / "bad", bad)
     assert not (tmp_path / "bad" / "a").exists()
+
+
+def test_support_height_error_is_the_pelvis_height_error_where_soft_parts_carry_the_body(tmp_path):
+    seq = seated_sequence(T=2, name="a")
+    # Frame 0 rests on the soft seat, frame 1 mostly on the floor (not counted).
+    seq.gt.certificates = [{"support_forces": {"seat": 600.0, "floor": 100.0}},
+                           {"support_forces": {"seat": 10.0, "floor": 600.0}}]
+    seq.gt.sim_meta = {"materials": {"seat": {"young": 3.0e4}}}
+    write_sequence(tmp_path / "data", seq)
+    write_dataset_manifest(tmp_path / "data", config={"fixture": "seated"}, seed=0)
+    body = dataclasses.replace(seq.gt.body, transl=np.asarray(seq.gt.body.transl) + [[0.0, 0.0, 0.02],
+                                                                                       [0.0, 0.0, -0.05]])
+    write_results(tmp_path / "res", MethodResult(method="lifted", sequence="a", body=body,
+                                                 diagnostics=[{"flags": []} for _ in seq.frames], config={},
+                                                 data_fingerprint=seq.fingerprint()))
+    report = evaluate(tmp_path / "data", [tmp_path / "res"])
+    assert report["methods"]["lifted"]["support_height_err_mm"] == pytest.approx(20.0, abs=1e-3)

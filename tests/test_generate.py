@@ -213,3 +213,23 @@ def test_a_sequence_that_always_fails_is_recorded_and_the_run_goes_on(monkeypatc
     assert list(report.failed) == [first]
     assert len(report.written) == 1
     assert json.loads((tmp_path / "d" / "failures.json").read_text()) == report.failed
+
+
+def test_young_scale_multiplies_every_soft_modulus_and_nothing_else():
+    import numpy as np
+
+    from synth.config import GeneratorConfig, SceneConfig
+    from synth.generate import _build_scene, plan_sequences
+
+    def materials(scale, random_materials):
+        cfg = GeneratorConfig(scene=SceneConfig(furniture=("sofa",), young_scale=scale,
+                                                random_materials=random_materials))
+        build = _build_scene(cfg, plan_sequences(cfg)[0], np.random.default_rng(3))
+        return {p.name: p.material for p in build.soft_parts}
+
+    for random_materials in (True, False):
+        base, soft = materials(1.0, random_materials), materials(0.5, random_materials)
+        assert base and set(base) == set(soft)
+        for name, m in base.items():
+            assert soft[name].young == pytest.approx(0.5 * m.young, rel=1e-12)
+            assert (soft[name].poisson, soft[name].density) == (m.poisson, m.density)

@@ -103,3 +103,26 @@ def test_an_open_soft_part_is_named_not_treated_as_rigid(pressed):
     with pytest.raises(TetrahedralisationError, match=r"seat \(part 1\): the surface is open"):
         ElasticProblem(params, inputs.keypoints, probs, broken.scene_cam, inputs.K, inputs.dist,
                        inputs.body_model, inputs.gravity_cam, QUICK)
+
+
+@pytest.mark.slow
+def test_a_frame_whose_elastic_solve_fails_falls_back_to_its_start(pressed, monkeypatch):
+    inputs, params, probs = pressed
+    from mcd.elastic.contact import ElasticPart
+
+    real = ElasticPart.solve
+    calls = {"n": 0}
+
+    def flaky(self, body, **kw):   # fault injection: the second frame's first solve breaks down
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise np.linalg.LinAlgError("injected")
+        return real(self, body, **kw)
+
+    monkeypatch.setattr(ElasticPart, "solve", flaky)
+    res = _run(inputs, params, probs)
+    assert "solve_failed" in res.flags[1]
+    assert "solve_failed" not in res.flags[0]
+    assert torch.equal(res.params.transl[1], params.transl[1]) and torch.equal(res.params.pose[1], params.pose[1])
+    np.testing.assert_array_equal(res.scene_vertices[1], inputs.scene_cam.vertices)
+    assert np.isfinite(res.scene_vertices).all()

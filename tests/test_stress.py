@@ -11,11 +11,13 @@ import torch
 import mcd.pipeline as pipeline
 from mcd.body import load_body_model
 from mcd.io import write_dataset_manifest, write_sequence
+from mcd.config import config_from_dict
 from mcd.pipeline import FitConfig
+from synth.config import GeneratorConfig
 from tests.fixtures import seated_sequence
 from validation.cli import main
 from validation.stress import (
-    AXES, check_levels, level_fit_config, occlusion_overrides, perturb_keypoints, perturb_sequence,
+    AXES, check_levels, data_overrides, level_fit_config, occlusion_overrides, perturb_keypoints, perturb_sequence,
     perturb_start_params, run_stress, sequence_rng, stage1_start_perturbation,
 )
 
@@ -101,8 +103,13 @@ def test_levels_configs_and_overrides():
     assert occ == {"sequences": 1, "occlusion": {"sides": ["left"], "probability": 1.0, "fraction": [0.3, 0.3],
                                                  "target": "contact"}}
     assert occlusion_overrides({}, 0.0)["occlusion"] == {"probability": 0.0}
-    assert set(AXES) == {"occlusion", "init_rotation", "init_translation", "keypoint_noise", "mask_noise",
-                         "contact_noise"}
+    stiff = data_overrides("stiffness", {"sequences": 2, "scene": {"edge_length": 0.05}}, 2.0)
+    assert stiff == {"sequences": 2, "scene": {"edge_length": 0.05, "young_scale": 2.0}}
+    config_from_dict(GeneratorConfig, stiff)  # the generator accepts it
+    with pytest.raises(ValueError, match="axis stiffness: expected a positive"):
+        data_overrides("stiffness", {}, 0.0)
+    assert set(AXES) == {"occlusion", "stiffness", "init_rotation", "init_translation", "keypoint_noise",
+                         "mask_noise", "contact_noise"}
     a, b = sequence_rng(0, "x", "s").random(3), sequence_rng(0, "x", "s").random(3)
     np.testing.assert_array_equal(a, b)
 

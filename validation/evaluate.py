@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from mcd.body import BodyParams, load_body_model
+from mcd.body import MAIN_JOINTS
 from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
 from mcd.io import MethodResult, Sequence, list_results, read_results
 from mcd.io.results import FAILED_FLAGS
@@ -25,10 +26,11 @@ from validation import metrics
 #: Keys of each method's entry in the JSON report (issue 5 section 3).
 METRIC_KEYS = ("pje_mm", "v2v_mm", "pa_pje_mm", "pa_v2v_mm", "non_collision_pct", "deform_err_mm",
                "deform_err_region_mm", "contact_precision", "contact_recall", "contact_precision_supported",
-               "contact_recall_supported", "hit_err_mm", "seconds_per_frame", "frames", "failed_frames")
+               "contact_recall_supported", "hit_err_mm", "support_height_err_mm", "seconds_per_frame", "frames",
+               "failed_frames")
 GT_KEYS = ("pje_mm", "v2v_mm", "pa_pje_mm", "pa_v2v_mm", "deform_err_mm", "deform_err_region_mm",
            "contact_precision", "contact_recall", "contact_precision_supported", "contact_recall_supported",
-           "hit_err_mm")
+           "hit_err_mm", "support_height_err_mm")
 #: A frame counts as seated or lying ("supported") when furniture, not the floor, carries at least
 #: this fraction of the contact force on the ground-truth body (from its simulation certificate).
 SUPPORTED_FORCE_FRACTION = 0.5
@@ -79,15 +81,17 @@ class ContactCounts:
         return self.tp / (self.tp + self.fn) if self.scored and self.tp + self.fn else None
 
 
-def supported_frames(certificates: list[dict]) -> np.ndarray:
+def supported_frames(certificates: list[dict], parts=None) -> np.ndarray:
     """(T,) bool: frames where furniture carries at least SUPPORTED_FORCE_FRACTION of the contact force
-    (the seated and lying frames), from the certificates' ``support_forces`` {scene part: N}."""
+    (the seated and lying frames), from the certificates' ``support_forces`` {scene part: N}.
+    parts: count only these scene parts (e.g. the soft ones: ``sim_meta["materials"]``); default every
+    part but the floor."""
     out = []
     for cert in certificates:
         forces = cert.get("support_forces", {})
         total = sum(forces.values())
-        out.append(total > 0 and sum(v for k, v in forces.items() if k != "floor")
-                   >= SUPPORTED_FORCE_FRACTION * total)
+        carried = sum(v for k, v in forces.items() if (k in parts if parts is not None else k != "floor"))
+        out.append(total > 0 and carried >= SUPPORTED_FORCE_FRACTION * total)
     return np.array(out, dtype=bool)
 
 
@@ -107,6 +111,7 @@ class _Pool:
     contacts: ContactCounts = field(default_factory=ContactCounts)
     contacts_supported: ContactCounts = field(default_factory=ContactCounts)
     hit_err: list = field(default_factory=list)
+    support_height: list = field(default_factory=list)
     seconds: float = 0.0
     frames: int = 0
     failed: int = 0
@@ -125,6 +130,8 @@ class _Pool:
             "contact_precision_supported": self.contacts_supported.precision,
             "contact_recall_supported": self.contacts_supported.recall,
             "hit_err_mm": float(np.median(np.concatenate(self.hit_err))) if self.hit_err else None,
+            "support_height_err_mm": (float(np.median(np.concatenate(self.support_height)))
+                                      if self.support_height and sum(map(len, self.support_height)) else None),
             "seconds_per_frame": self.seconds / self.frames if self.frames else None,
             "frames": self.frames, "failed_frames": self.failed,
             "per_frame_pje_mm": self.per_frame_pje,
@@ -168,6 +175,10 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
         getattr(pool, name).append(err.per_frame_mm)
         if name == "pje":
             pool.per_frame_pje[seq.name] = [round(float(x), 2) for x in err.per_frame_mm]
+    # The pelvis' height error where soft parts carry the body: how well a method finds its sink.
+    on_soft = supported_frames(gt.certificates, parts=set(gt.sim_meta.get("materials", {})))
+    pelvis = MAIN_JOINTS.index("pelvis")
+    pool.support_height.append(1000.0 * np.abs(J[on_soft, pelvis, 2] - gJ[on_soft, pelvis, 2]))
     deform = metrics.scene_deformation_error(scored_scene, gt.scene_vertices, scene.vertices)
     pool.deform_sum += float(deform.per_vertex_mm.sum())
     pool.deform_n += deform.per_vertex_mm.size
@@ -278,9 +289,10 @@ def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False)
 def format_table(report: dict) -> str:
     """A plain-text table of the report, one row per method."""
     cols = ("pje_mm", "pa_pje_mm", "v2v_mm", "pa_v2v_mm", "non_collision_pct", "deform_err_region_mm",
-            "contact_precision", "contact_recall", "hit_err_mm", "seconds_per_frame", "failed_frames")
-    heads = ("PJE", "PA-PJE", "V2V", "PA-V2V", "non-coll%", "deform-reg", "c-prec", "c-rec", "hit-err", "s/frame",
-             "failed")
+            "contact_precision", "contact_recall", "hit_err_mm", "support_height_err_mm", "seconds_per_frame",
+            "failed_frames")
+    heads = ("PJE", "PA-PJE", "V2V", "PA-V2V", "non-coll%", "deform-reg", "c-prec", "c-rec", "hit-err", "sup-h-err",
+             "s/frame", "failed")
     lines = [f"{'method':<10}" + "".join(f"{h:>11}" for h in heads)]
 
     def cell(v):

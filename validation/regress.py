@@ -59,6 +59,7 @@ METRIC_RULES: dict[str, tuple[str, float]] = {
     "contact_precision_supported": ("higher", REGRESS_ABS_TOL_RATE),
     "contact_recall_supported": ("higher", REGRESS_ABS_TOL_RATE),
     "hit_err_mm": ("lower", REGRESS_ABS_TOL_MM),
+    "support_height_err_mm": ("lower", REGRESS_ABS_TOL_MM),
     "failed_frames": ("lower", 0.0),
     "frames": ("equal", 0.0),
 }

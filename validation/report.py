@@ -53,6 +53,7 @@ EXTRA_COLUMNS = (("deform_err_mm", "deform. err (all)", True), ("deform_err_regi
                  ("contact_precision_supported", "contact prec. (seated/lying)", False),
                  ("contact_recall_supported", "contact rec. (seated/lying)", False),
                  ("hit_err_mm", "hit err (median)", True),
+                 ("support_height_err_mm", "pelvis height err on soft support (median)", True),
                  ("seconds_per_frame", "s / frame", True), ("failed_frames", "failed frames", True))
 FIGURES = ("overlay", "side_view", "deformation_error", "pje_per_frame")
 _GT_COLOR = (0.15, 0.15, 0.15)

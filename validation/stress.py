@@ -10,6 +10,8 @@ Axes (level unit in brackets):
 
 * ``occlusion`` [fraction]: an occluder box hides this fraction of the contact regions (the
   generator's ``occlusion`` control, target "contact"); the data are regenerated per level.
+* ``stiffness`` [x]: the ground truth's Young's moduli multiplied by this (the generator's
+  ``scene.young_scale``) while the methods keep their priors; the data are regenerated per level.
 * ``init_rotation`` [deg]: the Stage-1 start (the Stage-1 bodies every later stage and baseline
   starts from) turned by this angle about its root joint, about one random axis per sequence.
 * ``init_translation`` [m]: the Stage-1 start moved by this distance in one random direction per sequence.
@@ -78,6 +80,7 @@ class Axis:
 
 AXES: dict[str, Axis] = {a.name: a for a in (
     Axis("occlusion", "fraction of contact regions hidden", "data", (0.0, 0.2, 0.4, 0.6), 0.95),
+    Axis("stiffness", "x the ground truth's Young's modulus", "data", (0.5, 1.0, 2.0), 20.0),
     Axis("init_rotation", "deg", "start", (0.0, 15.0, 30.0, 60.0), 180.0),
     Axis("init_translation", "m", "start", (0.0, 0.1, 0.25, 0.5), 10.0),
     Axis("keypoint_noise", "px", "inputs", (0.0, 2.0, 5.0, 10.0), 1000.0),
@@ -245,6 +248,17 @@ def level_fit_config(base: FitConfig, axis: str, level: float) -> FitConfig:
                          f"({exc}); expected FitConfig.contacts.kind and FitConfig.contacts.noisy.flip_rate") from exc
 
 
+def data_overrides(axis: str, base: dict, level: float) -> dict:
+    """Generator overrides of one level of a data axis (``occlusion``, ``stiffness``)."""
+    if axis == "occlusion":
+        return occlusion_overrides(base, level)
+    if axis == "stiffness":
+        if not level > 0:
+            raise ValueError(f"axis stiffness: expected a positive modulus factor, got {level}")
+        return {**base, "scene": {**(base.get("scene") or {}), "young_scale": float(level)}}
+    raise ValueError(f"axis {axis!r} does not regenerate the data")
+
+
 def occlusion_overrides(base: dict, level: float) -> dict:
     """Generator overrides of an occlusion level: every sequence gets an occluder hiding ``level`` of
     its contact regions (none at level 0)."""
@@ -332,7 +346,7 @@ def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = N
                progress: bool = True) -> StressReport:
     """Run every method at every level of ``axis`` (module docstring); write the JSON and the plot.
 
-    data: an existing dataset (not for ``occlusion``, which regenerates the data per level).
+    data: an existing dataset (not for ``occlusion`` or ``stiffness``, which regenerate the data per level).
     config: a bench config file ({generator, fit}). seed: the generator's and the methods' seed,
     which also seeds the perturbations.
     """
@@ -343,7 +357,7 @@ def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = N
     out.mkdir(parents=True, exist_ok=True)
     kind = AXES[axis].kind
     if kind == "data" and data is not None:
-        raise ValueError("axis occlusion regenerates the data at every level: give --preset, not --data")
+        raise ValueError(f"axis {axis} regenerates the data at every level: give --preset, not --data")
     level_cfgs = [level_fit_config(bench_cfg.fit, axis, lv) for lv in levels]  # fail early on a bad axis/config
     base_data = None
     if kind != "data":
@@ -355,12 +369,12 @@ def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = N
         log(f"level {i + 1}/{len(levels)}: {axis} = {level:g}")
         info: dict = {"level": level}
         if kind == "data":
-            overrides = occlusion_overrides(bench_cfg.generator, level)
+            overrides = data_overrides(axis, bench_cfg.generator, level)
             data_dir = generate_data(preset, overrides, out / "data" / f"{axis}_{level:g}", bench_cfg.seed, progress)[0]
         else:
             data_dir = base_data
         seq_dirs = iter_sequence_dirs(data_dir)
-        if kind == "data":
+        if axis == "occlusion":
             info["achieved_occlusion"] = _achieved_occlusion(seq_dirs)
         root = out / "results" / axis / f"level{i}_{level:g}"
         failures = _fit_level(seq_dirs, axis, level, method_list, cfg, root, progress)

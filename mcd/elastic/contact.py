@@ -30,6 +30,8 @@ import scipy.sparse.linalg as spla
 
 from mcd.elastic.fem import stiffness_matrix, tet_volumes
 from mcd.elastic.tetmesh import PartTetMesh
+from scipy.spatial import cKDTree
+
 from mcd.geometry.inside import InsideIndex
 from mcd.geometry.mesh import as_points
 from mcd.geometry.nearest import SurfaceIndex
@@ -48,6 +50,19 @@ class BodySurface:
     def __init__(self, vertices, faces):
         self.surface = SurfaceIndex(vertices, faces)
         self.inside = InsideIndex(self.surface.vertices, self.surface.faces, check_closed=False)
+        v, f = self.surface.vertices, self.surface.faces
+        self.tree = cKDTree(v)
+        # A point farther than this from every vertex is farther than `margin` from the surface.
+        self.edge = float(np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=2).max()) if len(f) else 0.0
+
+    def near(self, points: np.ndarray, margin: float) -> np.ndarray:
+        """(Q,) bool: points (Q, 3) that may lie within ``margin`` (m) of the surface, or inside it
+        no deeper than ``margin``; the others are farther out (or deep inside, which a body lowered
+        onto a part from above never is)."""
+        if not len(points):
+            return np.zeros(0, dtype=bool)
+        d, _ = self.tree.query(points, distance_upper_bound=margin + self.edge)
+        return np.isfinite(d)
 
     def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """points (Q, 3) -> (signed distance (Q,), outward unit normal (Q, 3) of the closest body point)."""
@@ -121,8 +136,8 @@ class ElasticPart:
         self._cache_cap = max(1, cache_bytes // (3 * len(self.free_dofs) * 8))
         self.candidates = np.flatnonzero(~fixed[:mesh.n_surface])
 
-    def _columns(self, nodes: np.ndarray) -> np.ndarray:
-        """(free dofs, 3 len(nodes)) columns of K_ff^-1 at the three dofs of each (free) node."""
+    def _columns(self, nodes: np.ndarray) -> list[np.ndarray]:
+        """The (free dofs, 3) columns of K_ff^-1 at the three dofs of each (free) node."""
         # One node at a time: a column then does not depend on which others were solved with it,
         # so a solve is the same whatever the cache held before.
         for m in nodes:
@@ -131,9 +146,8 @@ class ElasticPart:
                 rhs = np.zeros((len(self.free_dofs), 3))
                 rhs[self._dof_pos[3 * m:3 * m + 3], np.arange(3)] = 1.0
                 self._cache[m] = self._lu.solve(rhs)
-        for m in nodes:
-            self._cache.move_to_end(int(m))
-        out = np.concatenate([self._cache[int(m)] for m in nodes], axis=1)
+            self._cache.move_to_end(m)
+        out = [self._cache[int(m)] for m in nodes]
         while len(self._cache) > max(self._cache_cap, len(nodes)):
             self._cache.popitem(last=False)
         return out
@@ -167,22 +181,36 @@ class ElasticPart:
             k = int(np.ceil(depth / step))
             offsets = [a * depth * (1.0 - i / k) for i in range(1, k + 1)] or offsets
         up = np.zeros(3) if approach is None else a
+        # Lowered from above, no node is ever deep inside the body, so far nodes need no exact query.
+        margin = reach if approach is not None else np.inf
         u = np.zeros_like(x)
         cand = np.zeros(0, dtype=np.int64)
         sol = self.rest()
         for offset in offsets:
-            sol, cand = self._settle(body, offset, u, cand, max_passes, reach, tol, up)
+            sol, cand = self._settle(body, offset, u, cand, max_passes, reach, tol, up, margin)
             u = sol.displacement
+        sol.inverted_tets = int((tet_volumes(x + u, self.mesh.tets) <= 0).sum())
         return sol
 
+    def _query(self, body: BodySurface, points: np.ndarray, margin: float, cand: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(signed distance, normal) of the candidate nodes at ``points``: exact for those within
+        ``margin`` of the body or already candidates (``cand``), +inf for the rest (far outside)."""
+        d = np.full(len(points), np.inf)
+        n = np.zeros_like(points)
+        ask = body.near(points, margin)
+        ask[np.searchsorted(self.candidates, cand)] = True
+        d[ask], n[ask] = body.query(points[ask])
+        return d, n
+
     def _settle(self, body: BodySurface, offset: np.ndarray, u: np.ndarray, cand: np.ndarray, max_passes: int,
-                reach: float, tol: float, up: np.ndarray) -> tuple[ContactSolution, np.ndarray]:
+                reach: float, tol: float, up: np.ndarray, margin: float) -> tuple[ContactSolution, np.ndarray]:
         """Re-linearise the body (translated by ``offset``) from displacement ``u`` until no node is inside."""
         x = self.mesh.nodes
         sol = ContactSolution(u, np.zeros_like(x), np.zeros(len(x), dtype=bool), 0.0, len(cand), 0, False, 0)
         last_n, had = np.zeros_like(x), np.zeros(len(x), dtype=bool)
         for p in range(max_passes + 1):
-            d, n = body.query(x[self.candidates] + u[self.candidates] - offset)
+            d, n = self._query(body, x[self.candidates] + u[self.candidates] - offset, margin, cand)
             sol.max_penetration = float(max(0.0, -d.min())) if len(d) else 0.0
             sol.converged = sol.max_penetration <= tol
             if (p > 0 and sol.converged) or p == max_passes:
@@ -200,21 +228,22 @@ class ElasticPart:
             nc /= np.maximum(np.linalg.norm(nc, axis=1, keepdims=True), EPS_LENGTH)
             last_n[cand], had[cand] = nc, True
             g = np.einsum("ij,ij->i", nc, u[cand]) - d[at]        # n . u_new >= g keeps the node outside
-            cols = self._columns(cand)                             # (free, 3 Q)
-            C = np.zeros((len(cand), 3 * len(cand)))
-            C[np.arange(len(cand))[:, None], 3 * np.arange(len(cand))[:, None] + np.arange(3)] = nc
+            cols = self._columns(cand)                             # Q blocks (free, 3)
             pos = self._dof_pos[(3 * cand[:, None] + np.arange(3)).ravel()]
-            S = C @ cols[pos] @ C.T                                # cols[pos]: (3 Q, 3 Q) compliance at the nodes
+            G = np.concatenate([c[pos] for c in cols], axis=1).reshape(len(cand), 3, len(cand), 3)
+            S = np.einsum("ia,iajb,jb->ij", nc, G, nc)             # compliance along the normals
             lam = _lcp(S, g)
-            f = C.T @ lam                                          # (3 Q,) nodal forces at E = 1
-            u = self._displacement(cols @ f)
+            f = lam[:, None] * nc                                  # (Q, 3) nodal forces at E = 1
+            u_free = np.zeros(len(self.free_dofs))
+            for c, fk in zip(cols, f):
+                u_free += c @ fk
+            u = self._displacement(u_free)
             force = np.zeros_like(x)
-            force[cand] = f.reshape(-1, 3)
+            force[cand] = f
             # The body pushes node i along n_i; moving the body by -up * ds raises g_i by -(n_i . up) ds.
             c, on = nc @ up, lam > 0
             stiff = float(c[on] @ np.linalg.solve(S[np.ix_(on, on)], c[on])) if on.any() else 0.0
-            sol = ContactSolution(u, force, np.linalg.norm(force, axis=1) > 0, 0.0, len(cand), p + 1, False,
-                                  int((tet_volumes(x + u, self.mesh.tets) <= 0).sum()),
+            sol = ContactSolution(u, force, np.linalg.norm(force, axis=1) > 0, 0.0, len(cand), p + 1, False, 0,
                                   support_force=float(-(c @ lam)), support_stiffness=stiff)
         return sol, cand
 

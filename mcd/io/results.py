@@ -47,11 +47,14 @@ COORD_FRAMES = ("world", "camera")
 FLAG_NO_KEYPOINTS = "no_keypoints"  # no usable keypoints: frame skipped, body copied/rest
 FLAG_FALLBACK_STAGE1 = "fallback_stage1"  # a later stage failed; the Stage-1 body is reported
 FLAG_FAILED = "failed"  # the method produced no meaningful estimate for this frame
+#: A refinement's scene model failed on the frame, which reports the body the refinement started from.
+FLAG_ELASTIC_FAILED = "elastic_solve_failed"
 #: Frames carrying any of these flags count as failed frames in evaluation.
-FAILED_FLAGS = frozenset({FLAG_NO_KEYPOINTS, FLAG_FAILED})
+FAILED_FLAGS = frozenset({FLAG_NO_KEYPOINTS, FLAG_FAILED, FLAG_ELASTIC_FAILED})
 #: Flags (or flag prefixes, before ":") of frames that failed or fell back to a weaker estimate:
 #: ``mcd fit`` warns when most frames of a run carry one.
-DEGRADED_FLAGS = frozenset({FLAG_NO_KEYPOINTS, FLAG_FAILED, FLAG_FALLBACK_STAGE1, "stage2_fallback", "diverged"})
+DEGRADED_FLAGS = frozenset({FLAG_NO_KEYPOINTS, FLAG_FAILED, FLAG_FALLBACK_STAGE1, FLAG_ELASTIC_FAILED,
+                            "stage2_fallback", "diverged"})
 
 
 def degraded_reasons(flags) -> list[str]:

@@ -131,6 +131,8 @@ class Stage3Problem:
         self.un_target: list[_Targets | None] = [None] * T
         self.control_log: list[list[int]] = [[] for _ in range(T)]
         self.arap_log: list[list[int]] = [[] for _ in range(T)]
+        #: (T,) frames whose scene update failed (a variant's deformation model): they report the start body.
+        self.failed = np.zeros(T, dtype=bool)
 
     def _build_frames(self, verts0: np.ndarray) -> None:
         """Movable areas from the Stage-2 bodies verts0 (T, V, 3); frames with equal areas share a region."""
@@ -410,6 +412,11 @@ def solve_stage3(pb: Stage3Problem, start: float) -> Stage3Result:
         terms = pb.terms(var)
         losses = {k: terms[k].detach().cpu().numpy().astype(np.float64) for k in pb.TERMS}
         final = var.params(0, pb.T).detach()
+        if pb.failed.any():
+            # A frame whose scene update failed reports the body Stage 3 started from.
+            rows = torch.as_tensor(np.flatnonzero(pb.failed))
+            for f in fields(BodyParams):
+                getattr(final, f.name)[rows] = getattr(pb.params0, f.name)[rows].to(getattr(final, f.name).dtype)
     for f in fields(BodyParams):
         if not torch.isfinite(getattr(final, f.name)).all():
             raise FloatingPointError(f"Stage 3: non-finite {f.name} in the result")
@@ -425,6 +432,8 @@ def solve_stage3(pb: Stage3Problem, start: float) -> Stage3Result:
             ft.append("unanchored_movable_area")
         if pb.fallback[t]:
             ft.append("stage2_fallback")
+        if pb.failed[t]:
+            ft.append("solve_failed")
         flags.append(ft)
     regions = list(pb.regions.values())
     n_faces = max(len(pb.scene.faces), 1)

@@ -50,17 +50,14 @@ __all__ = ["ElasticConfig", "ElasticScene", "ElasticProblem", "run_stage3_elasti
 GRAVITY = 9.81
 
 
-def _refine_default() -> Stage3Config:
-    # The body must travel centimetres into a cushion: Adam moves each coordinate about lr per step.
-    return Stage3Config(iterations=60, lr=1e-3, lr_step=30, arap_every=15)
-
-
 @dataclass(frozen=True)
 class ElasticConfig(DictConfig):
     """Settings of ``mcd_elastic``'s refinement (:func:`run_stage3_elastic`).
 
     refine: the Stage-3 loop and energy (iterations, rates, weights, scene-update period
-        ``arap_every``; the ARAP-only settings are unused).
+        ``arap_every``; the ARAP-only settings are unused). Stage 3's own defaults: 60 iterations at
+        twice the rate moved the pose further from the truth on a sofa (PJE +14 mm) and gained
+        nothing on a beanbag.
     poisson: the nominal Poisson's ratio of every soft part (upholstery foam 0.2-0.4).
     young_range: the prior range of Young's modulus (Pa) of the soft parts; not any dataset's value.
     soft_share: the range of the body's weight the soft parts may carry.
@@ -73,7 +70,7 @@ class ElasticConfig(DictConfig):
         "target" (as Stage 3).
     """
 
-    refine: Stage3Config = field(default_factory=_refine_default)
+    refine: Stage3Config = field(default_factory=Stage3Config)
     poisson: float = field(default=0.3, metadata=bounds(0.0, 0.5, hi_open=True))
     young_range: tuple[float, float] = field(default=(15e3, 80e3), metadata=span(1.0, None))
     soft_share: tuple[float, float] = field(default=(0.5, 1.0), metadata=span(0.0, 1.0))
@@ -213,7 +210,19 @@ class ElasticProblem(Stage3Problem):
 
     def _deform(self, t: int, b: np.ndarray, bn: np.ndarray) -> tuple[int, int]:
         frame, region = self.frames[t], self.frames[t].region
-        res = self.elastic.deform(b, self.body_faces, -self.down)
+        if self.failed[t]:
+            return 0, 0
+        try:
+            res = self.elastic.deform(b, self.body_faces, -self.down)
+            if not np.isfinite(res.positions).all():
+                raise FloatingPointError("non-finite displacement")
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+            # The frame keeps the rest scene and, at the end, the Stage-2 body (flagged solve_failed).
+            self.failed[t] = True
+            self.support_on[t] = False
+            if frame.displaced:
+                frame.reset()
+            return 0, 0
         self.last[t] = res
         if not res.n_contacts:
             if frame.displaced:
