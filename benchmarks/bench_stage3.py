@@ -4,9 +4,11 @@ A seated body shifts its weight and leans back (``synth.motion.seated_shift``) o
 of the default sofa scene (``synth.scenes``, soft edges 3 cm), sunk 2.5 cm into the rest cushion
 (the simulation's settling, without the simulation); contacts are the body vertices within 1 cm of the
 rest scene; keypoints are the body's own projections; no ray hits (E_obs off). Stage 3 runs with
-its default settings on all T frames at once.
+its default settings on all T frames at once; ``--model elastic`` runs ``mcd_elastic``'s refinement
+(``mcd.stages.stage3_elastic``) instead of ARAP.
 
 Run: OMP_NUM_THREADS=2 .venv/bin/python benchmarks/bench_stage3.py [--frames 30] [--resolution full]
+     [--model arap|elastic]
 Prints the scene and body sizes, the timing breakdown and the per-frame diagnostics' means.
 """
 from __future__ import annotations
@@ -24,6 +26,7 @@ from mcd.geometry import InsideIndex
 from mcd.stages.raycast_contacts import world_to_camera_scene
 from mcd.stages.stage3 import run_stage3
 from mcd.stages.stage3_config import Stage3Config
+from mcd.stages.stage3_elastic import ElasticConfig, run_stage3_elastic
 from synth.motion import CLEARANCE, MotionAnchor, anchor_frame, seated_shift
 from synth.scenes import SceneRecipe, Sofa, build_scene
 
@@ -41,7 +44,8 @@ def look_at(eye, target) -> np.ndarray:
 
 
 def seated_sequence(model, frames: int, depth: float, seed: int = 0):
-    """Scene (camera frame), params (T, ...), keypoints (T, 25, 3), contact probs (T, V), K."""
+    """Scene (camera frame), params (T, ...), keypoints (T, 25, 3), contact probs (T, V), K, gravity (3,)
+    in the camera frame."""
     build = build_scene(SceneRecipe(Sofa()), edge_length=0.03)
     seat = build.supports["seat_0"]
     motion = seated_shift(model, MotionAnchor.from_scene(build, "seat_0"), num_frames=frames, fps=5.0, seed=seed)
@@ -64,7 +68,7 @@ def seated_sequence(model, frames: int, depth: float, seed: int = 0):
     keypoints = torch.cat([uv, torch.ones_like(uv[..., :1])], -1)
     inside = InsideIndex(scene.vertices, scene.faces, part_ids=scene.part_ids)
     probs = np.stack([(inside.signed_distance(x) < 0.01).astype(np.float64) for x in out.vertices.numpy()])
-    return scene, params, keypoints, probs, K
+    return scene, params, keypoints, probs, K, R @ np.array([0.0, 0.0, -1.0])
 
 
 def body_model_seconds(model, params, iterations: int) -> float:
@@ -87,16 +91,21 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--resolution", choices=("full", "low"), default="full")
     ap.add_argument("--depth", type=float, default=0.025, help="how far the body sits in the rest cushion (m)")
+    ap.add_argument("--model", choices=("arap", "elastic"), default="arap", help="the scene deformation model")
     args = ap.parse_args()
     model = load_body_model("anny", args.resolution)
-    scene, params, keypoints, probs, K = seated_sequence(model, args.frames, args.depth)
+    scene, params, keypoints, probs, K, gravity = seated_sequence(model, args.frames, args.depth)
     cfg = Stage3Config()
-    res = run_stage3(params, keypoints, probs, scene, K, None, model, cfg)
+    if args.model == "elastic":
+        res = run_stage3_elastic(params, keypoints, probs, scene, K, None, model, gravity, ElasticConfig(refine=cfg))
+    else:
+        res = run_stage3(params, keypoints, probs, scene, K, None, model, cfg)
     d, tm = res.diagnostics, res.diagnostics.timings
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
     print(f"T={args.frames} V={model.num_vertices} N={len(scene.vertices)} F={len(scene.faces)} "
           f"soft N={int(scene.deformable.sum())}")
-    print(f"seconds: total {tm.total:.2f}  prepare {tm.prepare:.2f}  arap {tm.arap:.2f}  pose {tm.pose:.2f}")
+    print(f"seconds: total {tm.total:.2f}  prepare {tm.prepare:.2f}  scene updates ({args.model}) {tm.arap:.2f}  "
+          f"pose {tm.pose:.2f}")
     print(f"seconds per frame (amortised): {tm.per_frame:.3f}")
     calib = body_model_seconds(model, params, cfg.iterations)
     print(f"calibration, under the same load: the body model alone ({cfg.iterations} forward+backward passes of "

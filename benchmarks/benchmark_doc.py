@@ -83,6 +83,10 @@ def ceiling_section(path: Path) -> list[str]:
     for seq, per in d["sequences"].items():
         lines.append(f"| {seq} | " + " | ".join(cell(per[n]) for n in names) + " |")
     pooled = d["pooled"]
+    for kind in sorted({k for by in d.get("pooled_by_type", {}).values() for k in by}):
+        by = {n: d["pooled_by_type"].get(n, {}).get(kind) for n in names}
+        lines.append(f"| pooled, {kind} | " + " | ".join(
+            f"{p['region_ratio']:.3f} ({p['rest_share_outside_moved']:.2f})" if p else "–" for p in by.values()) + " |")
     lines.append("| **pooled** | " + " | ".join(
         f"**{pooled[n]['region_ratio']:.3f}** ({pooled[n]['rest_share_outside_moved']:.2f})" if n in pooled else "–"
         for n in names) + " |")

@@ -13,6 +13,8 @@ Beyond the paper (docs/method.md, "mcd_elastic"). The loop, the energy and the o
   soft parts (feet on the floor carry the rest). The lower edge holds only on frames where the body
   rests on what it sits or lies on (at least ``min_seated_contacts`` estimated contacts of the gluteus,
   back or thighs): a body half way down to a seat touches the cushion while its feet carry it.
+  A body sunk deeper than the upper edge allows dents the parts only as deep as the upper edge (the
+  dent is made with the body raised to it), so a placement error does not carve the cushion.
   Outside that band, E_support pulls the translation
   along gravity to the sink that the dent's first-order stiffness predicts for the nearest edge of
   the band; inside it, the term is zero.
@@ -66,6 +68,10 @@ class ElasticConfig(DictConfig):
     support_scale: m. max_support_step: the largest sink change (m) one update asks for (the stiffness
         is a first-order model). min_seated_contacts: estimated contacts of the gluteus, back and
         thighs that make a frame seated (lying), where the lower edge of the band holds.
+    support_step: after each scene update, move the translation along gravity by the sink E_support
+        asks for at once (the term then holds it there).
+    lift_steps: Newton steps that raise a body sunk deeper than its weight allows to the band's upper
+        edge before the dent is made (0: the dent follows the body wherever it is).
     soft_hits: "upper_bound" (a hit on a soft part bounds its vertex from the camera's side) or
         "target" (as Stage 3).
     """
@@ -79,6 +85,8 @@ class ElasticConfig(DictConfig):
     support_scale: float = field(default=0.01, metadata=bounds(0.0, lo_open=True))
     max_support_step: float = field(default=0.03, metadata=bounds(0.0, lo_open=True))
     min_seated_contacts: int = field(default=50, metadata=bounds(0))
+    lift_steps: int = field(default=2, metadata=bounds(0))
+    support_step: bool = True
     soft_hits: Literal["upper_bound", "target"] = "upper_bound"
 
 
@@ -207,13 +215,21 @@ class ElasticProblem(Stage3Problem):
     def update_scene(self, var) -> None:
         self.support_ref = var.transl.detach().clone()
         super().update_scene(var)
+        if self.ecfg.support_step and bool(self.support_on.any()):
+            # Adam moves a coordinate by about its rate per iteration, far less than a cushion's
+            # centimetres: the sink E_support asks for is taken at once, the term then holds it.
+            down = torch.as_tensor(self.down, dtype=var.transl.dtype)
+            with torch.no_grad():
+                var.transl += (self.support_on.to(down.dtype) * self.support_target)[:, None] * down
+            self.support_ref = var.transl.detach().clone()
+            self.support_target.zero_()
 
     def _deform(self, t: int, b: np.ndarray, bn: np.ndarray) -> tuple[int, int]:
         frame, region = self.frames[t], self.frames[t].region
         if self.failed[t]:
             return 0, 0
         try:
-            res = self.elastic.deform(b, self.body_faces, -self.down)
+            res, lift = self._weighed_dent(b)
             if not np.isfinite(res.positions).all():
                 raise FloatingPointError("non-finite displacement")
         except (np.linalg.LinAlgError, FloatingPointError, ValueError):
@@ -232,15 +248,32 @@ class ElasticProblem(Stage3Problem):
         moved = self.scene.vertices[region.movable_ids].copy()
         moved[region.slot[res.clean_ids]] = res.positions
         frame.set_moved(moved)
-        lo, hi = self.band
-        lo = lo if self.seated[t] else 0.0
+        lo = self.band[0] if self.seated[t] else 0.0
         f, k = res.support_force, res.support_stiffness
-        edge = lo if f < lo else hi if f > hi else None
-        self.support_on[t] = edge is not None and k > 0
-        if self.support_on[t]:
-            step = float(np.clip((edge - f) / k, -self.ecfg.max_support_step, self.ecfg.max_support_step))
-            self.support_target[t] = step
+        if lift > 0:
+            step = -lift                                   # up to where the dent carries the weight
+        elif f < lo and k > 0:
+            step = (lo - f) / k
+        else:
+            step = None
+        self.support_on[t] = step is not None
+        if step is not None:
+            self.support_target[t] = float(np.clip(step, -self.ecfg.max_support_step, self.ecfg.max_support_step))
         return res.n_contacts, res.passes
+
+    def _weighed_dent(self, b: np.ndarray) -> tuple[ElasticFrame, float]:
+        """(the dent of body b (V, 3), the lift it was made at). A body deeper than its weight can sink
+        it (the reaction above the band even at the softest modulus: a placement error) dents the parts
+        only as deep as that: the dent is solved with the body raised until the reaction is back at the
+        band's upper edge (Newton steps on the contact stiffness)."""
+        up, hi = -self.down, self.band[1]
+        res, lift = self.elastic.deform(b, self.body_faces, up), 0.0
+        for _ in range(self.ecfg.lift_steps):
+            if not (res.support_force > hi and res.support_stiffness > 0):
+                break
+            lift += (res.support_force - hi) / res.support_stiffness
+            res = self.elastic.deform(b + lift * up, self.body_faces, up)
+        return res, lift
 
     def _refresh(self, t: int, verts: np.ndarray) -> None:
         super()._refresh(t, verts)
