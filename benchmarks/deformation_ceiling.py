@@ -41,6 +41,7 @@ from mcd.body import load_body_model  # noqa: E402
 from mcd.body.base import transform_params  # noqa: E402
 from mcd.elastic import BodySurface, ElasticPart, soft_part_meshes  # noqa: E402
 from mcd.io import read_dataset, read_sequence  # noqa: E402
+from mcd.io._files import write_json  # noqa: E402
 from mcd.io.versions import package_versions  # noqa: E402
 from mcd.pipeline import FitConfig, prepare_inputs  # noqa: E402
 from mcd.stages.controls import supported_vertices  # noqa: E402
@@ -81,11 +82,21 @@ def sequence_ceiling(seq, frames: np.ndarray, inputs, bodies, stage3: Stage3Conf
             "rest_sum_outside_moved_mm": float(before.per_vertex_mm[region & ~moved].sum())}
 
 
-def elastic_ceiling(seq, frames: np.ndarray, poisson: float, support_distance: float) -> dict:
+def elastic_parts(scene, soft: np.ndarray, poisson: float, names: dict | None = None) -> list[ElasticPart]:
+    """The elastic model of ``scene``'s soft parts (``soft`` (N,) bool), held where they rest on the rigid scene."""
+    supported = supported_vertices(scene.vertices, scene.faces, soft, Stage3Config().support_distance)
+    parts = []
+    for mesh in soft_part_meshes(scene.vertices, scene.faces, soft, scene.part_ids, names):
+        fixed = np.zeros(len(mesh.nodes), dtype=bool)
+        fixed[:mesh.n_surface] = supported[mesh.scene_index] | ~soft[mesh.scene_index]
+        parts.append(ElasticPart(mesh, fixed, poisson))
+    return parts
+
+
+def elastic_ceiling(seq, frames: np.ndarray, poisson: float) -> dict:
     """Region error sums (mm) of the rest mesh and of the elastic model pressed by the true bodies."""
     scene = seq.scene
     soft = deformable_mask(scene)
-    supported = supported_vertices(scene.vertices, scene.faces, soft, support_distance)
     # The generator names a label's parts label_0, label_1, ... in part-id order, a lone part by its label.
     label_of = {int(p): scene.label_names[scene.labels[np.flatnonzero(scene.part_ids == p)[0]]]
                 for p in np.unique(scene.part_ids[soft])}
@@ -93,11 +104,7 @@ def elastic_ceiling(seq, frames: np.ndarray, poisson: float, support_distance: f
     for label in set(label_of.values()):
         ids = sorted(p for p, lab in label_of.items() if lab == label)
         names.update({p: label if len(ids) == 1 else f"{label}_{k}" for k, p in enumerate(ids)})
-    parts = []
-    for mesh in soft_part_meshes(scene.vertices, scene.faces, soft, scene.part_ids, names):
-        fixed = np.zeros(len(mesh.nodes), dtype=bool)
-        fixed[:mesh.n_surface] = supported[mesh.scene_index] | ~soft[mesh.scene_index]
-        parts.append(ElasticPart(mesh, fixed, poisson))
+    parts = elastic_parts(scene, soft, poisson, names)
     faces = load_body_model(seq.gt.body.model).faces
     materials = seq.gt.sim_meta.get("materials", {})
     gt, rest = seq.gt.scene_vertices[frames], scene.vertices
@@ -143,7 +150,6 @@ def main() -> int:
         ap.error(f"--every: expected an integer >= 1, got {args.every}")
     variants = {n: json.loads(j) for n, j in args.variant} if args.variant else VARIANTS
     configs = {n: (v if v.get("model") == "elastic" else Stage3Config.from_dict(v)) for n, v in variants.items()}
-    support_distance = Stage3Config().support_distance
     result = {"data": str(args.data), "every": args.every, "variants": variants,
               "package_versions": package_versions(), "sequences": {}}
     totals = {n: {} for n in variants}
@@ -155,7 +161,7 @@ def main() -> int:
         per = {"furniture_type": kind}
         for name, cfg in configs.items():
             if isinstance(cfg, dict):
-                r = elastic_ceiling(seq, frames, float(cfg.get("poisson", 0.3)), support_distance)
+                r = elastic_ceiling(seq, frames, float(cfg.get("poisson", 0.3)))
             else:
                 r = sequence_ceiling(seq, frames, inputs, bodies, cfg)
             per[name] = r
@@ -174,9 +180,7 @@ def main() -> int:
         for key, p in by.items():
             print(f"pooled {n:12s} {key:8s} region ratio {p['region_ratio']:.3f}  rest error outside the moved "
                   f"area {p['rest_share_outside_moved']:.2f}")
-    tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(args.out)
+    write_json(args.out, result)
     return 0
 
 

@@ -25,25 +25,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from convergence_study import AXES, TYPES, level_setting, simulate_level  # noqa: E402
 
+from deformation_ceiling import elastic_parts  # noqa: E402
+
 from mcd.body import load_body_model  # noqa: E402
-from mcd.elastic import BodySurface, ElasticPart, soft_part_meshes  # noqa: E402
-from mcd.stages.controls import supported_vertices  # noqa: E402
-from mcd.stages.stage3_config import Stage3Config  # noqa: E402
+from mcd.elastic import BodySurface  # noqa: E402
+from mcd.io._files import write_json  # noqa: E402
 from synth.physics.config import SimConfig  # noqa: E402
 from validation.metrics import scene_deformation_error  # noqa: E402
 
 
 def elastic_ratio(sim: dict, body_vertices: np.ndarray, faces: np.ndarray, poisson: float = 0.3) -> float:
     """Region ratio of the elastic model pressed by ``body_vertices`` (V, 3) on one simulated level."""
-    rest, soft, gt = sim["mesh"], sim["soft"], sim["last"]
-    supported = supported_vertices(rest.vertices, rest.faces, soft, Stage3Config().support_distance)
+    rest, gt = sim["mesh"], sim["last"]
     pred = rest.vertices.copy()
     body = BodySurface(body_vertices, faces)
-    for mesh in soft_part_meshes(rest.vertices, rest.faces, soft, rest.part_ids):
-        fixed = np.zeros(len(mesh.nodes), dtype=bool)
-        fixed[:mesh.n_surface] = supported[mesh.scene_index]
-        sol = ElasticPart(mesh, fixed, poisson).solve(body, approach=[0.0, 0.0, 1.0])
-        pred[mesh.scene_index] += sol.displacement[:mesh.n_surface]
+    for part in elastic_parts(rest, np.asarray(sim["soft"], dtype=bool), poisson):
+        sol = part.solve(body, approach=[0.0, 0.0, 1.0])
+        pred[part.mesh.scene_index] += sol.displacement[:part.mesh.n_surface]
     before = scene_deformation_error(rest.vertices[None], gt[None], rest.vertices)
     after = scene_deformation_error(pred[None], gt[None], rest.vertices)
     region = before.region_mask
@@ -74,9 +72,7 @@ def main() -> int:
                            cpu_per_frame=sim["cpu_per_frame"])
             rows.append(row)
             print(json.dumps(row), flush=True)
-            tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-            tmp.write_text(json.dumps(rows, indent=1))
-            tmp.replace(args.out)
+            write_json(args.out, rows)
     return 0
 
 
