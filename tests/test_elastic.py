@@ -66,7 +66,7 @@ def test_soft_part_meshes_maps_each_soft_part_to_its_scene_vertices():
 
 # ----------------------------------------------------------------------------- assembly
 def test_stiffness_matches_scikit_fem_entry_by_entry():
-    skfem = pytest.importorskip("skfem")
+    import skfem  # a dev dependency: the oracle must be there, not skipped
     from skfem.models.elasticity import lame_parameters as sk_lame
     from skfem.models.elasticity import linear_elasticity
     part = _part(edge=0.05)

@@ -165,8 +165,8 @@ class ElasticProblem(Stage3Problem):
     """Stage 3's problem with the elastic deformation, E_support and one-sided soft hits.
 
     Arguments as :func:`run_stage3_elastic`. Per frame, after each scene update: support_target (T,)
-    the sink (m, along gravity, from the translation at the update) E_support asks for, support_on (T,)
-    whether the frame is outside the band, and the last ElasticFrame.
+    the sink (m, along gravity, from the translation at the update) E_support asks for, and support_on
+    (T,) whether the frame is outside the band.
     """
 
     TERMS = TERMS[:-1] + ("support", "total")
@@ -207,7 +207,6 @@ class ElasticProblem(Stage3Problem):
         self.support_target = torch.zeros(T, dtype=dt)
         self.support_on = torch.zeros(T, dtype=torch.bool)
         self.support_ref = self.params0.transl.detach().clone()
-        self.last: list[ElasticFrame | None] = [None] * T
         soft_hit = [None if h is None else self.scene.deformable[np.maximum(h.corners, 0)].any(axis=1)
                     for h in self.hits]
         self.soft_hit = soft_hit if self.ecfg.soft_hits == "upper_bound" else [None] * T
@@ -239,7 +238,6 @@ class ElasticProblem(Stage3Problem):
             if frame.displaced:
                 frame.reset()
             return 0, 0
-        self.last[t] = res
         if not res.n_contacts:
             if frame.displaced:
                 frame.reset()
