@@ -9,7 +9,7 @@ elastic model of the soft parts, weight support and one-sided soft hits; beyond 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Literal
 
 import numpy as np
@@ -33,6 +33,7 @@ from mcd.stages.inputs import check_scene_scale
 from mcd.stages.stage1 import Stage1Result, fit_stage1
 from mcd.stages.raycast_contacts import world_to_camera_scene
 from mcd.stages.report import FrameReport, merge_reports
+from mcd.stages.scene_repair import SceneRepair, repair_scene
 from mcd.stages.stage2 import run_stage2
 from mcd.stages.stage2_result import Stage2Result
 from mcd.stages.stage2_config import Stage2Config
@@ -87,6 +88,9 @@ class FitInputs:
     keypoints: (T, 25, 3); person_masks: (T, H, W) bool; scene_cam: the rest scene in the
     camera frame; gravity_cam: (3,) unit gravity direction in the camera frame.
     gt_body_contacts: (T, V) bool ground-truth contacts (oracle estimators only), or None.
+    frame_gaps: (T,) time from the previous frame in nominal frame periods (``Sequence.frame_gaps``).
+    scene_repair: what the input scene's repair did (``mcd.stages.scene_repair``); ``sequence``
+        holds the repaired scene.
     """
 
     sequence: Sequence
@@ -99,10 +103,16 @@ class FitInputs:
     gravity_cam: np.ndarray
     body_model: BodyModel
     gt_body_contacts: np.ndarray | None
+    frame_gaps: np.ndarray
+    scene_repair: SceneRepair
 
 
 def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
     check_scene_scale(seq.scene, f"sequence {seq.name!r}")
+    # Every stage sees the repaired scan (same vertices; faces and flags fixed, with a warning).
+    repair = repair_scene(seq.scene, f"sequence {seq.name!r}")
+    if repair.scene is not seq.scene:
+        seq = replace(seq, scene=repair.scene)
     cam = seq.camera
     w2c = np.asarray(cam.world_to_camera, dtype=np.float64)
     masks = np.stack([np.asarray(f.person_mask, dtype=bool) for f in seq.frames])
@@ -115,7 +125,8 @@ def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
         sequence=seq, keypoints=seq.keypoints_array(), K=np.asarray(cam.K, np.float64),
         dist=np.asarray(cam.dist, np.float64), image_size=(int(cam.width), int(cam.height)),
         person_masks=masks, scene_cam=world_to_camera_scene(seq.scene, w2c),
-        gravity_cam=w2c[:3, :3] @ np.array([0.0, 0.0, -1.0]), body_model=body_model, gt_body_contacts=gt_contacts)
+        gravity_cam=w2c[:3, :3] @ np.array([0.0, 0.0, -1.0]), body_model=body_model, gt_body_contacts=gt_contacts,
+        frame_gaps=seq.frame_gaps(), scene_repair=repair)
 
 
 @dataclass
@@ -171,7 +182,7 @@ def run_smplifyx(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
 
 def _stage2(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result, probs: np.ndarray) -> Stage2Result:
     return run_stage2(s1.params, inputs.keypoints, inputs.person_masks, probs, inputs.scene_cam, inputs.K,
-                      inputs.dist, inputs.body_model, cfg.stage2)
+                      inputs.dist, inputs.body_model, cfg.stage2, frame_gaps=inputs.frame_gaps)
 
 
 def _stage2_output(s1: Stage1Result, s2: Stage2Result, probs: np.ndarray) -> MethodOutput:
@@ -215,7 +226,7 @@ def run_mcd_full(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     """MoCapDeform: Stages 1 + 2, then joint ARAP scene deformation and pose refinement."""
     return _refined(inputs, cfg, lambda s2, probs: run_stage3(
         s2, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model, cfg.stage3,
-        cfg.stage2), "stage3")
+        cfg.stage2, frame_gaps=inputs.frame_gaps), "stage3")
 
 
 def run_mcd_elastic(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
@@ -223,7 +234,7 @@ def run_mcd_elastic(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     support and one-sided soft hits (:mod:`mcd.stages.stage3_elastic`)."""
     return _refined(inputs, cfg, lambda s2, probs: run_stage3_elastic(
         s2, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
-        inputs.gravity_cam, cfg.elastic, cfg.stage2), "elastic")
+        inputs.gravity_cam, cfg.elastic, cfg.stage2, frame_gaps=inputs.frame_gaps), "elastic")
 
 
 def _baseline_output(s1: Stage1Result, res: BaselineResult) -> MethodOutput:
@@ -238,7 +249,7 @@ def run_prox_method(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     """PROX-style baseline: Stage 1, then a static-scene penetration term and fixed-part contacts."""
     s1 = _stage1(inputs, cfg)
     res = run_prox(s1.params, inputs.keypoints, inputs.scene_cam, inputs.K, inputs.dist, inputs.body_model,
-                   cfg.prox)
+                   cfg.prox, frame_gaps=inputs.frame_gaps)
     out = _baseline_output(s1, res)
     out.body_contacts = contact_labels(estimate_contacts(inputs, cfg, res.params))
     return out
@@ -249,7 +260,7 @@ def run_posa_method(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     s1 = _stage1(inputs, cfg)
     probs = estimate_contacts(inputs, cfg, s1.params)
     res = run_posa(s1.params, inputs.keypoints, probs, inputs.scene_cam, inputs.K, inputs.dist,
-                   inputs.body_model, cfg.posa)
+                   inputs.body_model, cfg.posa, frame_gaps=inputs.frame_gaps)
     out = _baseline_output(s1, res)
     out.body_contacts = contact_labels(probs)
     return out
@@ -288,7 +299,12 @@ def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> Me
     total = time.perf_counter() - start
     per_frame = {f"{k}": v / T for k, v in out.stage_seconds.items()}
     per_frame["other"] = max(total / T - sum(per_frame.values()), 0.0)
-    diagnostics = [{"flags": sorted(set(r.flags)), "losses": r.losses, "timings_s": per_frame} for r in out.reports]
+    # The reader's flags (a missing file, dropped keypoints) go with the stages' own.
+    diagnostics = [{"flags": sorted(set(r.flags) | set(seq.frame_flags.get(t, ()))), "losses": r.losses,
+                    "timings_s": per_frame} for t, r in enumerate(out.reports)]
+    if inputs.scene_repair.scene is not seq.scene:  # a scan was repaired: say how, with the results
+        for d in diagnostics:
+            d["scene_repair"] = inputs.scene_repair.counts()
     for name, value in (("params.pose", out.params.pose), ("params.transl", out.params.transl)):
         if not torch.isfinite(value).all():
             raise FloatingPointError(f"{method} on {seq.name}: non-finite {name} in the output")

@@ -24,6 +24,11 @@ MIN_PROJECT_DEPTH = 1e-3
 UNDISTORT_TOL_PX = 1e-6
 #: Largest |R R^T - I| and |det R - 1| accepted for a stored rigid transform (mcd.io).
 RIGID_TRANSFORM_TOL = 1e-5
+#: A PROX cam2world whose rotation block misses RIGID_TRANSFORM_TOL by no more than this (files
+#: rounded to 4 decimals miss it by up to ~3e-4) is re-orthonormalised with a warning, not refused.
+CAM2WORLD_REPAIR_TOL = 1e-3
+#: PROX-E semantic labels reach a scene vertex from the nearest labelled vertex within this (m).
+SEMANTICS_TRANSFER_DIST = 0.02
 
 # --- geometry (mcd.geometry)
 #: ARAP stops when the relative energy decrease of one local-global iteration falls below this.

@@ -52,6 +52,22 @@ def test_fit_rejects_an_unknown_config_key_and_a_file_as_out(dataset, tmp_path, 
     assert "--out is a file" in capsys.readouterr().err
 
 
+def test_an_unwritable_out_is_one_line(dataset, tmp_path, capsys, monkeypatch):
+    (tmp_path / "file").write_text("x")
+    assert main(["fit", str(dataset), "--method", "smplifyx", "--out", str(tmp_path / "file" / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"[mcd fit] {tmp_path / 'file' / 'r'}: Not a directory"]
+    # A read-only folder (root ignores permission bits, so the refusal is the file system's own).
+    import pathlib
+
+    def read_only(self, *args, **kwargs):
+        raise PermissionError(30, "Read-only file system", str(self))
+
+    monkeypatch.setattr(pathlib.Path, "mkdir", read_only)
+    assert main(["fit", str(dataset), "--method", "smplifyx", "--out", str(tmp_path / "ro")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"[mcd fit] {tmp_path / 'ro'}: Read-only file system"]
+
+
 def _truth_result(seq, fingerprint):
     from mcd.io.results import MethodResult
 

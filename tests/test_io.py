@@ -323,12 +323,50 @@ def test_frame_image_errors(written):
         ds.read_sequence(seq_dir, "lazy").frames[0]
 
 
+def test_keypoint_outside_the_image_is_dropped_and_flagged(written):
+    seq, seq_dir = written
+    path = ds.frame_path(seq_dir, 1, "keypoints.json")
+    rewrite_json(path, lambda d: d["people"][0]["pose_keypoints_2d"].__setitem__(3, W - 0.5 + 0.7))
+    back = ds.read_sequence(seq_dir, "lazy")
+    assert back.frame_flags == {1: ["keypoints_outside_image"]}
+    expected = seq.keypoints_array().copy()
+    expected[1, 1] = [W - 0.5 + 0.7, expected[1, 1, 1], 0.0]  # the Neck, confidence dropped
+    np.testing.assert_array_equal(back.keypoints_array(), expected)
+
+
+def test_missing_frame_files_flag_the_frame(written):
+    seq, seq_dir = written
+    ds.frame_path(seq_dir, 1, "mask.png").unlink()
+    ds.frame_path(seq_dir, 2, "keypoints.json").unlink()
+    back = ds.read_sequence(seq_dir, "lazy")
+    assert back.frame_flags == {1: ["missing_image_file"], 2: ["missing_keypoints_file"]}
+    assert back.frames[1].person_mask.all()  # no mask: every pixel may be the person
+    np.testing.assert_array_equal(back.frames[1].rgb, seq.frames[1].rgb)
+    assert not back.keypoints_array()[2].any()
+    for t in range(T):
+        ds.frame_path(seq_dir, t, "keypoints.json").unlink(missing_ok=True)
+    with pytest.raises(DatasetFormatError, match=r"keypoints\.json: field '\(file\)': expected a file present .*no frame has keypoints"):
+        ds.read_sequence(seq_dir, "lazy")
+
+
+def test_frame_times_and_flags_round_trip(written, tmp_path):
+    seq, _ = written
+    seq.frame_times = np.array([0.0, 0.2, 0.6])  # 5 fps, frame 2 after a dropped one
+    seq.frame_flags = {2: ["missing_image_file"]}
+    back = ds.read_sequence(ds.write_sequence(tmp_path / "rt", seq))
+    np.testing.assert_array_equal(back.frame_times, seq.frame_times)
+    assert back.frame_flags == seq.frame_flags
+    np.testing.assert_allclose(back.frame_gaps(), [1.0, 1.0, 2.0])
+    assert back.fingerprint() == seq.fingerprint() != ds.read_sequence(ds.write_sequence(
+        tmp_path / "even", Sequence(**{**vars(seq), "frame_times": None}))).fingerprint()
+    seq.frame_times = np.array([0.0, 0.2, 0.1])
+    with pytest.raises(DatasetFormatError, match=r"field 'frame_times': expected strictly increasing times"):
+        ds.write_sequence(tmp_path / "bad", seq)
+
+
 def test_keypoint_file_errors_name_the_keypoint(written):
     _, seq_dir = written
     path = ds.frame_path(seq_dir, 1, "keypoints.json")
-    rewrite_json(path, lambda d: d["people"][0]["pose_keypoints_2d"].__setitem__(3, W + 5.0))
-    with pytest.raises(DatasetFormatError, match=r"000001_keypoints\.json: field 'people\[0\]\.pose_keypoints_2d\[1\] \(Neck\)': expected a point inside the 32x24 image"):
-        ds.read_sequence(seq_dir, "lazy")
     rewrite_json(path, lambda d: d["people"][0].update(pose_keypoints_2d=[0.0] * 54))
     with pytest.raises(DatasetFormatError, match=r"expected 75 values .*found 54 values \(COCO-18"):
         ds.read_sequence(seq_dir, "lazy")

@@ -14,13 +14,22 @@ from mcd.io import dataset as ds
 from mcd.io.errors import DatasetFormatError
 from mcd.io.lazy import LazyFrames
 from mcd.io.openpose import write_openpose_json
-from mcd.io.prox import is_prox_recording, read_prox_recording
+from mcd.io.prox import (
+    MPCAT40, PROX_YAML_INTRINSICS, ProxReadWarning, ProxRecordingConfig, is_prox_recording, read_prox_recording,
+)
 
 W, H, T = 40, 30, 4
 REC = "N0Sofa_00034_01"
 STEMS = [f"s001_frame_{i + 1:05d}__00.00.00.{33 * i:03d}" for i in range(T)]
 K = [[50.0, 0.0, 19.5], [0.0, 51.0, 14.5], [0.0, 0.0, 1.0]]
 DIST5 = [0.1, -0.05, 0.001, -0.002, 0.01]
+pytestmark = pytest.mark.filterwarnings("ignore::mcd.io.prox.ProxReadWarning")  # asserted where meant
+#: The reader before PROX's conventions were its defaults: Color.json's camera, frames as stored.
+AS_STORED = ProxRecordingConfig(intrinsics="calibration", flip_images=False, deformable_labels=())
+
+
+def read(rec, **changes):
+    return read_prox_recording(rec, ProxRecordingConfig(**{**vars(AS_STORED), **changes}))
 
 
 def cam2world_matrix() -> np.ndarray:
@@ -79,8 +88,12 @@ def prox(tmp_path):
 def test_reads_prox_recording(prox):
     rec, kps, mesh = prox
     assert is_prox_recording(rec)
-    seq = read_prox_recording(rec)
-    assert seq.name == REC and seq.gt is None and seq.fps == 30.0 and seq.meta["scene"] == "N0Sofa"
+    with pytest.warns(ProxReadWarning, match=r"N0Sofa\.ply: no vertex is deformable"):
+        seq = read(rec)
+    assert seq.name == REC and seq.gt is None and seq.meta["scene"] == "N0Sofa"
+    assert seq.fps == pytest.approx(1 / 0.033)  # from the names' timestamps
+    np.testing.assert_allclose(seq.frame_times, [0.0, 0.033, 0.066, 0.099])
+    assert seq.frame_flags == {}
     assert isinstance(seq.frames, LazyFrames) and seq.num_frames == T
     np.testing.assert_array_equal(seq.keypoints_array(), kps)
     np.testing.assert_array_equal(seq.camera.K, K)
@@ -101,8 +114,9 @@ def test_reads_prox_recording(prox):
 
 def test_flip_selection_and_eager(prox):
     rec, kps, _ = prox
-    plain = read_prox_recording(rec, load_frames=True)
-    flipped = read_prox_recording(rec, flip_images=True, start=1, step=2, load_frames=True)
+    plain = read_prox_recording(rec, AS_STORED, load_frames=True)
+    flipped = read_prox_recording(rec, ProxRecordingConfig(**{**vars(AS_STORED), "flip_images": True, "start": 1,
+                                                              "step": 2}), load_frames=True)
     assert isinstance(flipped.frames, list) and flipped.meta["frame_stems"] == [STEMS[1], STEMS[3]]
     np.testing.assert_array_equal(flipped.frames[1].rgb, plain.frames[3].rgb[:, ::-1])
     np.testing.assert_array_equal(flipped.frames[1].person_mask, plain.frames[3].person_mask[:, ::-1])
@@ -117,22 +131,22 @@ def test_semantics_and_deformable_labels(prox):
     labels[:8] = 1  # the sofa box comes first in the concatenation
     (root / "scene_semantics").mkdir()
     np.savez(root / "scene_semantics" / "N0Sofa.npz", labels=labels, label_names=np.array(["floor", "sofa"]))
-    seq = read_prox_recording(rec, deformable_labels=["sofa"])
+    seq = read(rec, deformable_labels=("sofa",))
     assert seq.scene.label_names == ["floor", "sofa"]
     np.testing.assert_array_equal(seq.scene.deformable, labels == 1)
-    with pytest.raises(ValueError, match=r"deformable_labels: \['bed'\] are not labels of N0Sofa\.ply"):
-        read_prox_recording(rec, deformable_labels=["bed"])
+    with pytest.warns(ProxReadWarning, match=r"no vertex is deformable \(labels \['floor', 'sofa'\], deformable_labels \['bed'\]"):
+        assert not read(rec, deformable_labels=("bed",)).scene.deformable.any()
     np.savez(root / "scene_semantics" / "N0Sofa.npz", labels=labels[:-1], label_names=np.array(["floor", "sofa"]))
     with pytest.raises(DatasetFormatError, match=r"N0Sofa\.npz: field 'labels': expected shape \(N=16,\), found shape \(15,\)"):
-        read_prox_recording(rec)
+        read(rec)
 
 
 def test_root_keypoints_layout_without_color_or_masks(tmp_path):
     rec, kps, _ = build_prox(tmp_path, keypoints_inside=False, with_color=False, with_masks=False)
     assert is_prox_recording(rec)
     with pytest.raises(DatasetFormatError, match=r"Color: field '\(file\)': expected a Color folder, or image_size"):
-        read_prox_recording(rec)
-    seq = read_prox_recording(rec, image_size=(W, H))
+        read(rec)
+    seq = read(rec, image_size=(W, H))
     frame = seq.frames[0]
     assert frame.rgb.shape == (H, W, 3) and not frame.rgb.any() and frame.person_mask.all()
     np.testing.assert_array_equal(seq.keypoints_array(), kps)
@@ -140,9 +154,10 @@ def test_root_keypoints_layout_without_color_or_masks(tmp_path):
 
 def test_prox_sequence_converts_to_dataset_format(prox, tmp_path):
     rec, _, _ = prox
-    seq = read_prox_recording(rec)
+    seq = read(rec)
     back = ds.read_sequence(ds.write_sequence(tmp_path / "out", seq))
-    assert back.gt is None and back.meta == seq.meta
+    assert back.gt is None and back.meta == seq.meta and back.fingerprint() == seq.fingerprint()
+    np.testing.assert_array_equal(back.frame_times, seq.frame_times)
     np.testing.assert_array_equal(back.frames[3].rgb, seq.frames[3].rgb)
     np.testing.assert_array_equal(back.keypoints_array(), seq.keypoints_array())
     np.testing.assert_array_equal(back.scene.vertices, seq.scene.vertices)
@@ -173,13 +188,13 @@ def test_calibration_errors(prox, rel, edit, match):
     rec, _, _ = prox
     edit_json(rec.parent.parent / rel, edit)
     with pytest.raises(DatasetFormatError, match=match):
-        read_prox_recording(rec)
+        read(rec)
 
 
 def test_four_distortion_values_are_padded(prox):
     rec, _, _ = prox
     edit_json(rec.parent.parent / "calibration" / "Color.json", lambda d: d.update(k=DIST5[:4]))
-    np.testing.assert_array_equal(read_prox_recording(rec).camera.dist, DIST5[:4] + [0.0])
+    np.testing.assert_array_equal(read(rec).camera.dist, DIST5[:4] + [0.0])
 
 
 def test_file_errors(prox):
@@ -188,24 +203,120 @@ def test_file_errors(prox):
     kp = rec / "keypoints" / f"{STEMS[0]}_keypoints.json"
     edit_json(kp, lambda d: d["people"][0]["pose_keypoints_2d"].__setitem__(0, float("nan")))
     with pytest.raises(DatasetFormatError, match=r"s001_frame_00001.*_keypoints\.json: field 'people\[0\]\.pose_keypoints_2d\[0\] \(Nose\)': expected finite"):
-        read_prox_recording(rec)
+        read(rec)
     write_openpose_json(kp, np.zeros((25, 3)))
     (rec / "Color" / f"{STEMS[2]}.jpg").write_bytes(b"not a jpeg")
-    seq = read_prox_recording(rec)
+    seq = read(rec)
     with pytest.raises(DatasetFormatError, match=r"Color/s001_frame_00003.*\.jpg: field '\(file\)': expected a decodable \.jpg"):
         seq.frames[2]
-    (rec / "BodyIndexColor" / f"{STEMS[3]}.png").unlink()
-    with pytest.raises(DatasetFormatError, match=r"BodyIndexColor/s001_frame_00004.*\.png: field '\(file\)': expected a file for frame"):
-        read_prox_recording(rec)
     shutil.rmtree(rec / "BodyIndexColor")
     (rec / "BodyIndex").mkdir()
     for stem in STEMS:  # depth-camera resolution, not registered to colour
         cv2.imwrite(str(rec / "BodyIndex" / f"{stem}.png"), np.zeros((H // 2, W // 2), np.uint8))
     with pytest.raises(DatasetFormatError, match=r"BodyIndex/.*: field 'image': expected the colour image size \(40, 30\)"):
-        read_prox_recording(rec)
+        read(rec)
     shutil.rmtree(rec / "BodyIndex")
+    for stem in STEMS:
+        (rec / "keypoints" / f"{stem}_keypoints.json").unlink()
+    with pytest.raises(DatasetFormatError, match=r"keypoints: field '\(file\)': expected a <frame>_keypoints\.json for some frame"):
+        read(rec)
     (root / "scenes" / "N0Sofa.ply").unlink()
     with pytest.raises(DatasetFormatError, match=r"N0Sofa\.ply: field '\(file\)': expected an existing scene mesh"):
-        read_prox_recording(rec)
+        read(rec)
     with pytest.raises(DatasetFormatError, match=r"no such directory"):
-        read_prox_recording(root / "recordings" / "missing_rec")
+        read(root / "recordings" / "missing_rec")
+
+
+def test_a_frame_missing_a_file_is_flagged_and_kept(prox):
+    rec, kps, _ = prox
+    (rec / "BodyIndexColor" / f"{STEMS[3]}.png").unlink()
+    (rec / "keypoints" / f"{STEMS[1]}_keypoints.json").unlink()
+    (rec / "keypoints" / "s001_frame_00099__00.00.03.267_keypoints.json").write_text("{}")  # no Color frame: not a frame
+    seq = read(rec)
+    assert seq.num_frames == T and seq.frame_flags == {1: ["missing_keypoints_file"], 3: ["missing_image_file"]}
+    assert not seq.keypoints_array()[1].any() and seq.frames[3].person_mask.all()
+    np.testing.assert_array_equal(seq.keypoints_array()[[0, 2, 3]], kps[[0, 2, 3]])
+
+
+def test_dropped_frames_make_longer_gaps(prox):
+    rec, _, _ = prox
+    (rec / "Color" / f"{STEMS[2]}.jpg").unlink()
+    seq = read(rec)
+    assert seq.meta["frame_stems"] == [STEMS[0], STEMS[1], STEMS[3]]
+    np.testing.assert_allclose(seq.frame_times, [0.0, 0.033, 0.099])
+    assert seq.fps == pytest.approx(1 / 0.0495)  # the median step; give fps when few frames remain
+    np.testing.assert_allclose(read(rec, fps=1 / 0.033).frame_gaps(), [1.0, 1.0, 2.0])
+
+
+def test_several_people_and_points_just_outside(prox):
+    rec, kps, _ = prox
+    path = rec / "keypoints" / f"{STEMS[0]}_keypoints.json"
+    main = kps[0].copy()
+    main[4] = [W - 0.5 + 0.7, 3.0, 0.9]  # 0.7 px past the right border
+    other = np.tile([[W + 30.0, 5.0, 0.05]], (25, 1))  # a second, less confident person leaving the frame
+    people = [{"pose_keypoints_2d": k.ravel().tolist()} for k in (other, main)]
+    path.write_text(json.dumps({"version": 1.3, "people": people}))
+    seq = read(rec)
+    assert seq.frame_flags == {0: ["keypoints_outside_image"]}
+    expected = main.copy()
+    expected[4, 2] = 0.0
+    np.testing.assert_allclose(seq.keypoints_array()[0], expected, atol=1e-6)
+
+
+def test_rounded_cam2world_is_reorthonormalised(prox):
+    rec, _, _ = prox
+    exact = cam2world_matrix()
+    (rec.parent.parent / "cam2world" / "N0Sofa.json").write_text(json.dumps(np.round(exact, 4).tolist()))
+    with pytest.warns(ProxReadWarning, match=r"N0Sofa\.json: rotation block off orthonormal by .*re-orthonormalised"):
+        seq = read(rec)
+    c2w = np.linalg.inv(seq.camera.world_to_camera)
+    np.testing.assert_allclose(c2w[:3, :3] @ c2w[:3, :3].T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(c2w, exact, atol=2e-4)
+    assert 1e-5 < seq.meta["camera"]["cam2world_orthonormality_error"] < 1e-3
+
+
+def write_color(rec, width, height):
+    shutil.rmtree(rec / "Color")
+    (rec / "Color").mkdir()
+    for stem in STEMS:
+        cv2.imwrite(str(rec / "Color" / f"{stem}.jpg"), np.zeros((height, width, 3), np.uint8))
+    shutil.rmtree(rec / "BodyIndexColor")
+
+
+def test_prox_intrinsics_are_the_default(prox, tmp_path):
+    rec, _, _ = prox
+    with pytest.raises(DatasetFormatError, match=r"expected PROX's 1920x1080 Kinect frames for PROX\.yaml's intrinsics"):
+        read_prox_recording(rec)
+    config = tmp_path / "PROX.yaml"
+    config.write_text("focal_length_x: 48.0\nfocal_length_y: 49.0\ncamera_center_x: 20.0\ncamera_center_y: 15.5\nflip: True\n")
+    with pytest.warns(ProxReadWarning):  # nothing labelled: nothing deforms
+        seq = read_prox_recording(rec, ProxRecordingConfig(prox_config=str(config)))
+    np.testing.assert_array_equal(seq.camera.K, [[48.0, 0, 20.0], [0, 49.0, 15.5], [0, 0, 1]])
+    assert not seq.camera.dist.any() and seq.meta["flip_images"]
+    write_color(rec, 1920, 1080)
+    with pytest.warns(ProxReadWarning):
+        seq = read_prox_recording(rec)
+    f = PROX_YAML_INTRINSICS
+    np.testing.assert_array_equal(seq.camera.K, [[f["focal_length_x"], 0, f["camera_center_x"]],
+                                                 [0, f["focal_length_y"], f["camera_center_y"]], [0, 0, 1]])
+    np.testing.assert_array_equal(seq.camera.dist, np.zeros(5))
+
+
+def test_proxe_semantics_mesh_labels_the_sofa(prox):
+    rec, _, mesh = prox
+    root = rec.parent.parent
+    # PROX-E's mesh: the same coordinates, another vertex order (and one extra, unlabelled-far vertex).
+    order = np.random.default_rng(1).permutation(len(mesh.vertices))
+    sem = trimesh.Trimesh(np.vstack([mesh.vertices[order], [[9.0, 9.0, 9.0]]]), np.argsort(order)[mesh.faces],
+                          process=False)
+    red = np.where(np.arange(len(mesh.vertices)) < 8, 5 * MPCAT40.index("sofa"), 5 * MPCAT40.index("floor"))
+    colors = np.zeros((len(sem.vertices), 4), np.uint8)
+    colors[:-1, 0], colors[:, 3] = red[order], 255
+    sem.visual.vertex_colors = colors
+    (root / "scenes_semantics").mkdir()
+    sem.export(root / "scenes_semantics" / "N0Sofa_withlabels.ply")
+    seq = read(rec, deformable_labels=("sofa", "bed"))
+    assert seq.scene.label_names == list(MPCAT40)
+    np.testing.assert_array_equal(np.array(MPCAT40)[seq.scene.labels], np.where(red == 50, "sofa", "floor"))
+    np.testing.assert_array_equal(seq.scene.deformable, np.arange(len(mesh.vertices)) < 8)
+    assert seq.meta["semantics"].endswith("N0Sofa_withlabels.ply") and seq.meta["deformable_vertices"] == 8

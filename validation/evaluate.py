@@ -9,6 +9,7 @@ reported, and ``needs_ground_truth`` lists what could not be scored.
 from __future__ import annotations
 
 import sys
+import warnings
 
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,7 @@ from mcd.body import MAIN_JOINTS
 from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
 from mcd.io import MethodResult, Sequence, list_results, read_results
 from mcd.io.results import FAILED_FLAGS
+from mcd.stages.scene_repair import SceneRepair, SceneRepairWarning, part_name, repair_scene
 from validation import metrics
 
 #: Keys of each method's entry in the JSON report (issue 5 section 3).
@@ -146,6 +148,22 @@ def _seconds(result: MethodResult) -> float:
     return float(sum(sum(d.get("timings_s", {}).values()) for d in result.diagnostics))
 
 
+def _inside_test_faces(repair: SceneRepair, name: str) -> np.ndarray:
+    """(F', 3) faces of the closed parts of a repaired scene: an inside test needs a watertight
+    surface, so an open part (a scan's hole or fin) is left out of non-collision, with a warning."""
+    scene = repair.scene
+    if not repair.open_parts:
+        return scene.faces
+    closed = ~np.isin(np.asarray(scene.part_ids)[scene.faces[:, 0]], repair.open_parts)
+    if not closed.any():
+        raise ValueError(f"sequence {name!r}: no part of the scene mesh is closed; non-collision needs "
+                         "watertight parts")
+    warnings.warn(f"sequence {name!r}: open scene parts left out of non-collision (inside tests need closed "
+                  f"surfaces): {', '.join(part_name(scene, p) for p in repair.open_parts)}", SceneRepairWarning,
+                  stacklevel=3)
+    return scene.faces[closed]
+
+
 def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
     """Add one sequence's scores of one method to ``pool``."""
     T = len(seq.frames)
@@ -153,15 +171,16 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
         raise ValueError(f"result {result.method}/{result.sequence}: {result.body.pose.shape[0]} frames, "
                          f"the sequence has {T}")
     J, V = posed_points(result.body, result.coord_frame, seq.camera.world_to_camera)
-    scene = seq.scene
+    repair = repair_scene(seq.scene, f"sequence {seq.name!r}")  # as the fit saw it
+    scene = repair.scene
     pred_scene = result.scene_vertices
     if pred_scene is not None and result.coord_frame == "camera":
         c2w = np.linalg.inv(seq.camera.world_to_camera)
         pred_scene = pred_scene.astype(np.float64) @ c2w[:3, :3].T + c2w[:3, 3]
     T_scene = np.broadcast_to(scene.vertices, (T,) + scene.vertices.shape)
     scored_scene = pred_scene if pred_scene is not None else T_scene
-    pool.non_collision.append(metrics.non_collision(V, scored_scene, scene.faces, part_ids=scene.part_ids)
-                              .per_frame_pct)
+    pool.non_collision.append(metrics.non_collision(V, scored_scene, _inside_test_faces(repair, seq.name),
+                                                    part_ids=scene.part_ids).per_frame_pct)
     pool.seconds += _seconds(result)
     pool.frames += T
     pool.failed += sum(bool(FAILED_FLAGS & set(d.get("flags", []))) for d in result.diagnostics)

@@ -12,13 +12,13 @@ from mcd.config import config_to_dict
 from mcd.io import Sequence, list_results, package_versions, results_complete, write_results
 from mcd.io.results import degraded_reasons
 from mcd.io._files import read_json, write_json
+from mcd.io.prox import ProxRecordingConfig, is_prox_recording, read_prox_recording
 from mcd.pipeline import FitConfig, fit_sequence
 
 
 def iter_sequence_dirs(data: Path) -> list[Path]:
     """The sequence folders (or the one PROX recording) under ``data``."""
     from mcd.io import read_dataset
-    from mcd.io.prox import is_prox_recording
 
     if not data.exists():
         raise ValueError(f"{data}: no such file or directory (expected a dataset folder, a sequence folder "
@@ -28,12 +28,12 @@ def iter_sequence_dirs(data: Path) -> list[Path]:
     return read_dataset(data)
 
 
-def load_sequence(path: Path) -> Sequence:
+def load_sequence(path: Path, prox: ProxRecordingConfig | None = None) -> Sequence:
+    """A sequence folder, or a PROX-style recording read as ``prox`` says (default: PROX's conventions)."""
     from mcd.io import read_sequence
-    from mcd.io.prox import is_prox_recording, read_prox_recording
 
     if is_prox_recording(path):
-        return read_prox_recording(path)
+        return read_prox_recording(path, prox)
     return read_sequence(path, load_frames="lazy")
 
 
@@ -69,7 +69,7 @@ def _check_resumable(out: Path, run: dict) -> None:
 
 
 def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bool = True,
-                strict: bool = False) -> list[dict]:
+                strict: bool = False, prox: ProxRecordingConfig | None = None) -> list[dict]:
     """Fit every sequence not already done; a failing sequence is recorded and skipped.
 
     Resuming needs the same method, config and seed as the run that wrote ``out`` (its run.json),
@@ -77,12 +77,15 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
     instead of mixing results of two runs in one folder. Nothing is written before the data is found.
     When more than DEGRADED_SHARE_WARN of the frames fitted now failed or fell back (flags of
     ``mcd.io.results.DEGRADED_FLAGS``) a warning with the counts per reason goes to stderr; with
-    ``strict`` that is a StrictRefusal (the results are written all the same).
+    ``strict`` that is a StrictRefusal (the results are written all the same). prox: how a PROX-style
+    recording is read (recorded in run.json; a resume must read it alike).
     """
     run = {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed}
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: --out is a file; expected a results folder (new, or written by mcd fit)")
     dirs = iter_sequence_dirs(data)
+    if any(is_prox_recording(d) for d in dirs):
+        run["prox_reader"] = config_to_dict(prox if prox is not None else ProxRecordingConfig())
     _check_resumable(out, run)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "run.json", {**run, "package_versions": package_versions(), "data": str(data)})
@@ -91,7 +94,7 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
     frames = degraded = 0
     for seq_dir in tqdm(dirs, desc=f"mcd fit {method}", disable=not progress, file=sys.stderr):
         try:
-            seq = load_sequence(seq_dir)
+            seq = load_sequence(seq_dir, prox)
             # Under the sequence's own name, which is where its results are written.
             done = out / seq.name
             if results_complete(done):

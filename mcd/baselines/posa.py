@@ -54,6 +54,7 @@ def run_posa(
     body_model: BodyModel,
     config: PosaConfig | None = None,
     scene: BaselineScene | None = None,
+    frame_gaps=None,
 ) -> BaselineResult:
     """The POSA baseline on T frames.
 
@@ -64,4 +65,4 @@ def run_posa(
     if not isinstance(cfg, PosaConfig):
         raise TypeError(f"config: expected a PosaConfig, got {type(cfg).__name__}")
     sets = posa_contact_sets(contact_probs, cfg.contact_threshold)
-    return fit_baseline(stage1_params, keypoints, scene_cam, K, dist, body_model, sets, cfg, scene)
+    return fit_baseline(stage1_params, keypoints, scene_cam, K, dist, body_model, sets, cfg, scene, frame_gaps)

@@ -50,7 +50,7 @@ from mcd.energy.prior_sum import PriorWeights, prior_sum
 from mcd.energy.reprojection import reprojection_term
 from mcd.optim.loop import chunked_adam, milestone_scheduler
 from mcd.stages.variables import SequenceVariables
-from mcd.energy.temporal import temporal_terms, temporal_weights
+from mcd.energy.temporal import check_frame_gaps, temporal_terms, temporal_weights
 
 __all__ = [
     "BaselineTimings",
@@ -173,12 +173,14 @@ class BaselineProblem:
     those at or below ``config.keypoint_min_confidence`` are ignored. K: (3, 3); dist: (5,) or None
     (tensors of the model's dtype). scene: the :class:`BaselineScene`. contact_sets: (T, V) bool
     candidates on ``model``'s vertices. The candidates' nearest scene points are kept between
-    evaluations and re-queried when ``refresh`` is asked.
+    evaluations and re-queried when ``refresh`` is asked. gaps: (T,) frame gaps of the temporal
+    terms (:func:`mcd.energy.temporal.check_frame_gaps`) or None.
     """
 
     def __init__(self, model: BodyModel, keypoints: torch.Tensor, K: torch.Tensor, dist: torch.Tensor | None,
-                 scene: BaselineScene, contact_sets: np.ndarray, config: BaselineConfig):
-        self.model, self.K, self.dist, self.scene, self.cfg = model, K, dist, scene, config
+                 scene: BaselineScene, contact_sets: np.ndarray, config: BaselineConfig,
+                 gaps: torch.Tensor | None = None):
+        self.model, self.K, self.dist, self.scene, self.cfg, self.gaps = model, K, dist, scene, config, gaps
         self.keypoints = confident_keypoints(keypoints, config.keypoint_min_confidence)
         frame, vertex = np.nonzero(contact_sets)  # row-major: rows sorted by frame
         self.frame, self.vertex = torch.as_tensor(frame), torch.as_tensor(vertex)
@@ -223,7 +225,8 @@ class BaselineProblem:
 
     def temporal(self, params: BodyParams) -> dict[str, torch.Tensor]:
         """Weighted (T,) temporal terms of the whole sequence's BodyParams (T, ...)."""
-        return temporal_terms(params.transl, params.global_orient, params.pose, temporal_weights(self.cfg))
+        return temporal_terms(params.transl, params.global_orient, params.pose, temporal_weights(self.cfg),
+                              gaps=self.gaps)
 
     def terms(self, params: BodyParams, refresh: bool = True) -> dict[str, torch.Tensor]:
         """Every weighted (T,) term of the sequence's BodyParams (T, ...), and their "total"."""
@@ -266,6 +269,7 @@ def fit_baseline(
     contact_sets,
     config: BaselineConfig,
     scene: BaselineScene | None = None,
+    frame_gaps=None,
 ) -> BaselineResult:
     """The optimisation shared by PROX and POSA, with given contact candidates.
 
@@ -274,7 +278,8 @@ def fit_baseline(
     body_model: the model of stage1_params (V vertices). contact_sets: (T, V) bool candidates.
     config: a :class:`BaselineConfig` (or subclass). scene: a prebuilt :class:`BaselineScene` of
     scene_cam (built here around the Stage-1 bodies when None; pass one to share it between
-    methods and sequences of a scene). Deterministic: same inputs and config, same result.
+    methods and sequences of a scene). frame_gaps: (T,) time between frames in nominal periods for
+    the temporal terms; None: evenly spaced. Deterministic: same inputs and config, same result.
     """
     start = time.perf_counter()
     if not isinstance(config, BaselineConfig):
@@ -299,7 +304,8 @@ def fit_baseline(
         raise ValueError(f"scene: built with nearest={scene.nearest_kind!r}, config asks nearest={cfg.nearest!r}")
 
     t0 = time.perf_counter()
-    pb = BaselineProblem(model, kp, K_t, dist_t, scene, transfer_vertex_labels(sets, body_model, model), cfg)
+    pb = BaselineProblem(model, kp, K_t, dist_t, scene, transfer_vertex_labels(sets, body_model, model), cfg,
+                         check_frame_gaps(frame_gaps, T, model.dtype))
     joints = list(pb.prior.joint_names) if cfg.pose_joints is None else list(cfg.pose_joints)
     pose_index = torch.as_tensor(model.pose_index(joints), dtype=torch.long)
     var = SequenceVariables.start(params, pose_index)
@@ -363,6 +369,7 @@ def run_prox(
     body_model: BodyModel,
     config: ProxConfig | None = None,
     scene: BaselineScene | None = None,
+    frame_gaps=None,
 ) -> BaselineResult:
     """The PROX baseline on T frames (see the module docstring); arguments as :func:`fit_baseline`,
     the contact candidates being ``config.contact_parts`` in every frame."""
@@ -371,4 +378,4 @@ def run_prox(
         raise TypeError(f"config: expected a ProxConfig, got {type(cfg).__name__}")
     check_model_and_params(body_model, stage1_params)  # before the contact sets use them
     sets = prox_contact_sets(body_model, stage1_params.batch_size, cfg.contact_parts)
-    return fit_baseline(stage1_params, keypoints, scene_cam, K, dist, body_model, sets, cfg, scene)
+    return fit_baseline(stage1_params, keypoints, scene_cam, K, dist, body_model, sets, cfg, scene, frame_gaps)

@@ -25,6 +25,7 @@ __all__ = [
     "vertex_normals",
     "edges",
     "boundary_edges",
+    "nonmanifold_edges",
     "is_closed",
     "vertex_adjacency",
     "k_ring",
@@ -120,6 +121,7 @@ def clean_mesh(
     merge_distance: float = MERGE_DISTANCE,
     min_area: float = EPS_AREA,
     drop_unreferenced: bool = True,
+    groups=None,
 ) -> CleanMeshResult:
     """Merge coincident vertices, drop degenerate and duplicated faces (Open3D's ARAP needs this).
 
@@ -128,11 +130,18 @@ def clean_mesh(
     min_area: faces with area below this (m^2), or with a repeated vertex after merging, are dropped.
     Duplicated faces (same vertex set, either orientation) keep their first occurrence.
     drop_unreferenced: also remove vertices no face uses.
+    groups: optional (N,) int; only vertices of the same group merge (part ids: touching parts of a
+    scene stay separate surfaces).
     """
     v, f = check_mesh(vertices, faces)
     n = len(v)
     # Merge: connected components of the "closer than merge_distance" graph, so chains merge too.
     pairs = cKDTree(v).query_pairs(merge_distance, output_type="ndarray") if n else np.zeros((0, 2), int)
+    if groups is not None:
+        g = np.asarray(groups)
+        if g.shape != (n,):
+            raise ValueError(f"groups: expected shape ({n},), got {g.shape}")
+        pairs = pairs[g[pairs[:, 0]] == g[pairs[:, 1]]]
     graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, comp = connected_components(graph, directed=False)
     # Representative of each component: its lowest vertex index.
@@ -242,17 +251,27 @@ def edges(faces) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
+def _edge_counts(faces) -> tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges (E, 2), each sorted, and how many faces (F, 3) use each (E,)."""
+    e = np.sort(_half_edges(_faces_np(faces)), axis=1)
+    return np.unique(e, axis=0, return_counts=True)
+
+
 def boundary_edges(faces) -> np.ndarray:
     """Undirected edges (E_b, 2) used by exactly one face. faces: (F, 3)."""
-    e = np.sort(_half_edges(_faces_np(faces)), axis=1)
-    u, counts = np.unique(e, axis=0, return_counts=True)
+    u, counts = _edge_counts(faces)
     return u[counts == 1]
+
+
+def nonmanifold_edges(faces) -> np.ndarray:
+    """Undirected edges (E_n, 2) shared by more than two faces. faces: (F, 3)."""
+    u, counts = _edge_counts(faces)
+    return u[counts > 2]
 
 
 def is_closed(faces) -> bool:
     """True when every edge is shared by exactly two faces (watertight, manifold edges)."""
-    e = np.sort(_half_edges(_faces_np(faces)), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
+    _, counts = _edge_counts(faces)
     return bool(len(counts)) and bool((counts == 2).all())
 
 

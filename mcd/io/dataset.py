@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import colorsys
 import functools
+from collections import Counter
 import os
 import re
 from dataclasses import dataclass
@@ -36,7 +37,7 @@ from mcd.io._files import (
 from mcd.io.body_params import check_body_params, read_body_params
 from mcd.io.errors import DatasetFormatError
 from mcd.io.lazy import LazyFrames
-from mcd.io.openpose import read_openpose_json, validate_keypoints, write_openpose_json
+from mcd.io.openpose import NUM_BODY25, read_frame_keypoints, validate_keypoints, write_openpose_json
 from mcd.io.structures import (
     FORMAT_VERSION, CameraInfo, FrameInputs, GroundTruth, SceneMesh, Sequence,
 )
@@ -185,7 +186,35 @@ def _prepare(seq: Sequence) -> tuple[str, dict, dict, tuple | None]:
         "meta": to_jsonable(seq.meta, source, "meta"),
     }
     json_type(header["meta"], source, "meta", dict, "a dict")
+    if seq.frame_times is not None:
+        header["frame_times"] = check_frame_times(seq.frame_times, source, "frame_times", T).tolist()
+    if seq.frame_flags:
+        header["frame_flags"] = check_frame_flags(seq.frame_flags, source, "frame_flags", T)
     return source, header, scene, gt
+
+
+def check_frame_times(times: Any, source: str, field: str, T: int) -> np.ndarray:
+    """(T,) float64 frame times in seconds: finite and strictly increasing."""
+    arr = check_array(np.asarray(times, np.float64), source, field, ("T",), {"T": T}, finite=True)
+    if T > 1 and not (np.diff(arr) > 0).all():
+        i = int(np.flatnonzero(np.diff(arr) <= 0)[0])
+        raise DatasetFormatError(source, field, "strictly increasing times (s)",
+                                 f"frame {i + 1} at {arr[i + 1]!r} s after frame {i} at {arr[i]!r} s")
+    return arr
+
+
+def check_frame_flags(flags: Any, source: str, field: str, T: int) -> dict[str, list[str]]:
+    """{t: [flag, ...]} with 0 <= t < T and non-empty string flags, as JSON (string keys)."""
+    json_type(flags, source, field, dict, "a mapping of frame index to a list of flags")
+    out = {}
+    for key, value in flags.items():
+        t = int(key) if isinstance(key, int) or (isinstance(key, str) and key.isdigit()) else -1
+        if not 0 <= t < T:
+            raise DatasetFormatError(source, f"{field}[{key!r}]", f"a frame index in [0, {T})", repr(key))
+        if not isinstance(value, (list, tuple)) or not all(isinstance(f, str) and f for f in value):
+            raise DatasetFormatError(source, f"{field}[{key!r}]", "a list of non-empty strings", repr(value)[:80])
+        out[str(t)] = list(value)
+    return out
 
 
 def _check_frame(frame: FrameInputs, camera: CameraInfo, source: str, t: int) -> FrameInputs:
@@ -293,6 +322,8 @@ class _Header:
     num_faces: int
     has_gt: bool
     meta: dict[str, Any]
+    frame_times: np.ndarray | None
+    frame_flags: dict[int, list[str]]
 
 
 def _read_header(path: Path) -> _Header:
@@ -319,7 +350,10 @@ def _read_header(path: Path) -> _Header:
     f = json_positive(get_field(scene, "num_faces", src, "scene"), src, "scene.num_faces", integer=True)
     has_gt = json_type(get_field(data, "has_gt", src), src, "has_gt", bool, "true or false")
     meta = json_type(get_field(data, "meta", src), src, "meta", dict, "a JSON object")
-    return _Header(name, float(fps), T, camera, n, f, has_gt, meta)
+    times = (check_frame_times(json_array(data["frame_times"], src, "frame_times", (T,)), src, "frame_times", T)
+             if "frame_times" in data else None)
+    flags = check_frame_flags(data.get("frame_flags", {}), src, "frame_flags", T)
+    return _Header(name, float(fps), T, camera, n, f, has_gt, meta, times, {int(t): v for t, v in flags.items()})
 
 
 def _read_scene(path: Path, dims: dict[str, int]) -> SceneMesh:
@@ -355,17 +389,31 @@ def _read_mask(path: Path, dims: dict[str, int]) -> np.ndarray:
 
 
 def _read_frame(seq_dir: Path, camera: CameraInfo, keypoints: np.ndarray, t: int) -> FrameInputs:
+    """Frame t's inputs; a missing image file (flagged by ``read_sequence``) reads as what a
+    recording without it would give: black RGB, no depth, every pixel possibly the person, no
+    occluder."""
     dims = {"H": camera.height, "W": camera.width}
-    rgb_path, depth_path = frame_path(seq_dir, t, "rgb.png"), frame_path(seq_dir, t, "depth.png")
-    rgb = check_array(read_image(rgb_path), str(rgb_path), "image", ("H", "W", 3), dims, dtype=np.uint8)
-    depth_mm = check_array(read_image(depth_path), str(depth_path), "image", ("H", "W"), dims, dtype=np.uint16)
+    shape = (camera.height, camera.width)
+
+    def image(suffix: str, read, absent):
+        path = frame_path(seq_dir, t, suffix)
+        return read(path) if path.is_file() else absent
+
+    rgb = image("rgb.png", lambda p: check_array(read_image(p), str(p), "image", ("H", "W", 3), dims, dtype=np.uint8),
+                np.zeros((*shape, 3), np.uint8))
+    depth_mm = image("depth.png", lambda p: check_array(read_image(p), str(p), "image", ("H", "W"), dims,
+                                                        dtype=np.uint16), np.zeros(shape, np.uint16))
     return FrameInputs(
         rgb=rgb,
         depth=depth_mm.astype(np.float32) * np.float32(DEPTH_SCALE_M),
-        person_mask=_read_mask(frame_path(seq_dir, t, "mask.png"), dims),
-        occluder_mask=_read_mask(frame_path(seq_dir, t, "occluder.png"), dims),
+        person_mask=image("mask.png", lambda p: _read_mask(p, dims), np.ones(shape, bool)),
+        occluder_mask=image("occluder.png", lambda p: _read_mask(p, dims), np.zeros(shape, bool)),
         keypoints=keypoints[t],
     )
+
+
+def _frame_file_flag(suffix: str) -> str:
+    return "missing_keypoints_file" if suffix == "keypoints.json" else "missing_image_file"
 
 
 def _missing_files(seq_dir: Path, header: _Header) -> list[Path]:
@@ -403,24 +451,40 @@ def read_sequence(seq_dir: str | os.PathLike, load_frames: bool | Literal["lazy"
     if not seq_dir.is_dir():
         raise DatasetFormatError(seq_dir, WHOLE_FILE, "a sequence folder", "no such directory")
     header = _read_header(seq_dir / SEQUENCE_JSON)
+    T = header.num_frames
     missing = _missing_files(seq_dir, header)
-    if missing:
+    # A missing frame file costs that frame's input, not the sequence. The rest must be there, and
+    # some file of every frame (a frame with none is a wrong num_frames), and some keypoints.
+    frame_files = {frame_path(seq_dir, t, s): (t, s) for t in range(T) for s in FRAME_SUFFIXES}
+    lost = Counter(frame_files[p][0] for p in missing if p in frame_files)
+    required = [p for p in missing if p not in frame_files or lost[frame_files[p][0]] == len(FRAME_SUFFIXES)]
+    no_keypoints = [p for p in missing if frame_files.get(p, (0, ""))[1] == "keypoints.json"]
+    if required or len(no_keypoints) == T:
+        first = required[0] if required else no_keypoints[0]
         raise DatasetFormatError(
-            missing[0], WHOLE_FILE, f"a file present ({SEQUENCE_JSON} lists T={header.num_frames} frames)",
-            f"missing ({len(missing)} files missing)",
+            first, WHOLE_FILE, f"a file present ({SEQUENCE_JSON} lists T={T} frames)",
+            f"missing ({len(missing)} files missing" + ("" if required else ", no frame has keypoints") + ")",
         )
-    _check_no_extra_frames(seq_dir, header.num_frames)
-    dims = {"T": header.num_frames, "N": header.num_vertices, "F": header.num_faces}
+    _check_no_extra_frames(seq_dir, T)
+    dims = {"T": T, "N": header.num_vertices, "F": header.num_faces}
     scene = _read_scene(seq_dir / SCENE_NPZ, dims)
     gt = _read_gt(seq_dir / GT_DIR, dims) if header.has_gt else None
     cam = header.camera
-    keypoints = np.stack([
-        read_openpose_json(frame_path(seq_dir, t, "keypoints.json"), image_size=(cam.width, cam.height))
-        for t in range(header.num_frames)
-    ])
+    flags = {t: list(v) for t, v in header.frame_flags.items()}
+    for p in missing:
+        t, suffix = frame_files[p]
+        flags.setdefault(t, []).append(_frame_file_flag(suffix))
+    keypoints = np.zeros((T, NUM_BODY25, 3), np.float32)
+    for t in range(T):
+        path = frame_path(seq_dir, t, "keypoints.json")
+        if path.is_file():
+            read = read_frame_keypoints(path, (cam.width, cam.height))
+            keypoints[t] = read.keypoints
+            flags.setdefault(t, []).extend(read.flags)
     loader = functools.partial(_read_frame, seq_dir, cam, keypoints)
-    frames = LazyFrames(loader, keypoints) if load_frames == "lazy" else [loader(t) for t in range(header.num_frames)]
-    return Sequence(name=header.name, scene=scene, camera=cam, frames=frames, fps=header.fps, gt=gt, meta=header.meta)
+    frames = LazyFrames(loader, keypoints) if load_frames == "lazy" else [loader(t) for t in range(T)]
+    return Sequence(name=header.name, scene=scene, camera=cam, frames=frames, fps=header.fps, gt=gt, meta=header.meta,
+                    frame_times=header.frame_times, frame_flags={t: sorted(set(v)) for t, v in flags.items() if v})
 
 
 def _check_no_extra_frames(seq_dir: Path, T: int) -> None:

@@ -160,6 +160,37 @@ def read_openpose_json(path: str | os.PathLike, image_size: tuple[int, int] | No
     return read_openpose_person(path, image_size).body
 
 
+@dataclass
+class FrameKeypoints:
+    """The BODY_25 keypoints a frame is fitted with. keypoints: (25, 3) float32; outside: how many
+    confident points of that person lay outside the image and were dropped (confidence set to 0)."""
+
+    keypoints: np.ndarray
+    outside: int
+
+    @property
+    def flags(self) -> list[str]:
+        """The frame's input flags (docs/results-format.md): ``keypoints_outside_image`` or none."""
+        return ["keypoints_outside_image"] if self.outside else []
+
+
+def read_frame_keypoints(path: str | os.PathLike, image_size: tuple[int, int]) -> FrameKeypoints:
+    """The most confident person's BODY_25 keypoints of an OpenPose JSON file, for fitting.
+
+    Unlike ``read_openpose_json(path, image_size)`` a confident point outside the
+    (width, height) image is not an error: detectors place points a pixel or so past the border
+    and on people who leave the frame. The point is dropped and counted, and only the person that
+    is fitted is looked at (another one partly outside the image is no concern of the fit).
+    Malformed files and NaN/inf still raise DatasetFormatError.
+    """
+    body = read_openpose_person(path).body.copy()
+    width, height = image_size
+    x, y, conf = body[:, 0], body[:, 1], body[:, 2]
+    outside = (conf > 0) & ((x < -0.5) | (x > width - 0.5) | (y < -0.5) | (y > height - 0.5))
+    body[outside, 2] = 0.0
+    return FrameKeypoints(keypoints=body, outside=int(outside.sum()))
+
+
 def write_openpose_json(
     path: str | os.PathLike,
     keypoints: np.ndarray,
@@ -196,6 +227,6 @@ def write_openpose_json(
 
 
 __all__ = [
-    "BODY25_NAMES", "OPENPOSE_JSON_VERSION", "OpenPosePerson", "read_openpose_json", "read_openpose_people",
-    "read_openpose_person", "validate_keypoints", "write_openpose_json",
+    "BODY25_NAMES", "OPENPOSE_JSON_VERSION", "FrameKeypoints", "OpenPosePerson", "read_frame_keypoints",
+    "read_openpose_json", "read_openpose_people", "read_openpose_person", "validate_keypoints", "write_openpose_json",
 ]

@@ -115,9 +115,14 @@ class Sequence:
     """One recorded or generated sequence.
 
     frames: list of T FrameInputs (or an ``mcd.io.lazy.LazyFrames`` that reads each frame on
-    access); fps: frame rate. gt is None for real recordings.
+    access); fps: nominal frame rate. gt is None for real recordings.
     meta: free-form per-sequence metadata, stored in sequence.json (the dataset-wide generator
     config, seed and package versions are in dataset.json).
+    frame_times: (T,) float64 seconds, strictly increasing, when the frames are not evenly spaced
+    at ``fps`` (a recording that dropped frames); None: frame t is at t / fps.
+    frame_flags: {t: [flag, ...]} what the reader found wrong with frame t's inputs and worked
+    around (a missing file, keypoints outside the image; docs/results-format.md); the fit reports
+    them in that frame's diagnostics.
     """
 
     name: str
@@ -127,16 +132,28 @@ class Sequence:
     fps: float
     gt: GroundTruth | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    frame_times: np.ndarray | None = None
+    frame_flags: dict[int, list[str]] = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:
         """T, the number of frames."""
         return len(self.frames)
 
+    def frame_gaps(self) -> np.ndarray:
+        """(T,) float64 time from frame t-1 to frame t in nominal frame periods (1 / fps); frame 0
+        and evenly spaced frames have 1. The temporal terms allow a longer step over a longer gap."""
+        T = self.num_frames
+        if self.frame_times is None:
+            return np.ones(T)
+        gaps = np.ones(T)
+        gaps[1:] = np.diff(np.asarray(self.frame_times, np.float64)) * float(self.fps)
+        return gaps
+
     def fingerprint(self) -> str:
-        """SHA-256 (hex) of what a method is given: the name, frame count and rate, camera, scene
-        (vertices, faces, labels, deformable mask) and every frame's keypoints; not the images, nor
-        the ground truth. Results carry it, so that evaluation can tell results of another
+        """SHA-256 (hex) of what a method is given: the name, frame count and rate (and frame times,
+        when uneven), camera, scene (vertices, faces, labels, deformable mask) and every frame's
+        keypoints; not the images, nor the ground truth. Results carry it, so that evaluation can tell results of another
         dataset whose sequences share these names (every generated dataset names them alike)."""
         import hashlib
 
@@ -152,6 +169,8 @@ class Sequence:
             a = np.ascontiguousarray(a, dtype=dtype)
             h.update(f"{a.shape}\0".encode())
             h.update(a.tobytes())
+        if self.frame_times is not None:  # absent from the hash when even, so older results still match
+            h.update(np.ascontiguousarray(self.frame_times, "<f8").tobytes())
         return h.hexdigest()
 
     def keypoints_array(self) -> np.ndarray:

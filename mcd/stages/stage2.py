@@ -50,7 +50,7 @@ from mcd.energy.contact import contact_term
 from mcd.energy.penetration import sdf_penetration_term
 from mcd.energy.prior_sum import prior_sum
 from mcd.energy.reprojection import reprojection_term
-from mcd.energy.temporal import temporal_terms, temporal_weights
+from mcd.energy.temporal import check_frame_gaps, temporal_terms, temporal_weights
 from mcd.stages.raycast_contacts import SceneIndex, empty_hits, raycast_contacts
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.contact_pairs import ContactPairs, contact_pairs
@@ -95,6 +95,7 @@ class _EnergyInputs:
     rigid_sdf: SceneSDF | None
     rigid_near: torch.Tensor | None
     cfg: Stage2Config
+    gaps: torch.Tensor | None = None
 
 
 def _data_terms(pb: _EnergyInputs, a: int, b: int, vert_obs: torch.Tensor, vert_un: torch.Tensor,
@@ -134,7 +135,7 @@ def _rigid_term(pb: _EnergyInputs, vertices: torch.Tensor, a: int, refresh: bool
 
 def _temporal_terms(pb: _EnergyInputs, transl, orient, pose) -> dict[str, torch.Tensor]:
     """Weighted (T,) temporal terms (:func:`mcd.energy.temporal.temporal_terms`, chordal orientation change)."""
-    return temporal_terms(transl, orient, pose, temporal_weights(pb.cfg.energy), orientation="chordal")
+    return temporal_terms(transl, orient, pose, temporal_weights(pb.cfg.energy), orientation="chordal", gaps=pb.gaps)
 
 
 def _prior_term(pb: _EnergyInputs, pose: torch.Tensor, shape: torch.Tensor, pose1: torch.Tensor) -> torch.Tensor:
@@ -271,6 +272,7 @@ def run_stage2(
     body_model: BodyModel,
     config: Stage2Config | None = None,
     scene_index: SceneIndex | None = None,
+    frame_gaps=None,
 ) -> Stage2Result:
     """Stage 2 on a sequence of T frames, everything in the camera frame.
 
@@ -279,7 +281,9 @@ def run_stage2(
     scene_cam: the rest scene in the camera frame (:func:`world_to_camera_scene`). K: (3, 3);
     dist: (5,) or None. body_model: the model of stage1_params and contact_probs (V vertices).
     scene_index: a prebuilt :class:`SceneIndex` of scene_cam (built here when None; pass one to reuse
-    it across sequences of the same scene). Deterministic: same inputs and config, same result.
+    it across sequences of the same scene). frame_gaps: (T,) time between frames in nominal periods
+    (``Sequence.frame_gaps``) for the temporal terms; None: evenly spaced.
+    Deterministic: same inputs and config, same result.
     """
     start = time.perf_counter()
     cfg = Stage2Config() if config is None else config
@@ -289,6 +293,7 @@ def run_stage2(
         stage1_params, keypoints, person_masks, contact_probs, scene_cam, K, dist, body_model)
     T = params.batch_size
     dt = body_model.dtype
+    gaps = check_frame_gaps(frame_gaps, T, dt)
 
     build = 0.0
     if scene_index is None:
@@ -317,7 +322,8 @@ def run_stage2(
     def problem(hits):
         obs, un = contact_pairs(hits, probs, cfg.raycast.contact_threshold, dt)
         return _EnergyInputs(keypoints=kp, K=K_t, dist=dist_t, obs=obs, un=un, surface=surface, prior=prior,
-                        neutral_shape=fit_model.default_shape().to(dt), rigid_sdf=None, rigid_near=None, cfg=cfg)
+                        neutral_shape=fit_model.default_shape().to(dt), rigid_sdf=None, rigid_near=None, cfg=cfg,
+                        gaps=gaps)
 
     pb = problem(hits)
     # One shape for the sequence: the translation pass moves rigid bodies of that shape.

@@ -51,7 +51,7 @@ from mcd.energy.contact import contact_term
 from mcd.energy.penetration import tangent_plane_collisions
 from mcd.energy.prior_sum import prior_sum
 from mcd.energy.reprojection import reprojection_term
-from mcd.energy.temporal import temporal_terms, temporal_weights
+from mcd.energy.temporal import check_frame_gaps, temporal_terms, temporal_weights
 from mcd.stages.raycast_contacts import FrameHits
 from mcd.stages.stage3_result import TERMS, Stage3Diagnostics, Stage3Result, Stage3Timings
 from mcd.stages.scene_state import CarriedHits, FrameScene, MovableRegion, RestScene
@@ -86,7 +86,7 @@ class Stage3Problem:
     def __init__(self, params: BodyParams, keypoints, contact_probs, scene_cam: SceneMesh, K, dist,
                  body_model: BodyModel, config: Stage3Config | None = None,
                  stage2_config: Stage2Config | None = None, hits: list[FrameHits] | None = None,
-                 segmenter: DeformableSegmenter | None = None):
+                 segmenter: DeformableSegmenter | None = None, frame_gaps=None):
         cfg = Stage3Config() if config is None else config
         cfg2 = Stage2Config() if stage2_config is None else stage2_config
         if not isinstance(cfg, Stage3Config):
@@ -98,6 +98,7 @@ class Stage3Problem:
         T, V = seq.params.batch_size, body_model.num_vertices
         dt = body_model.dtype
         self.params0, self.K, self.dist = seq.params, seq.K, seq.dist
+        self.gaps = check_frame_gaps(frame_gaps, T, dt)
         self.keypoints = confident_keypoints(seq.keypoints, cfg.energy.keypoint_min_confidence)
         probs = check_contact_probs(contact_probs, T, V)
         if hits is not None and len(hits) != T:
@@ -282,7 +283,7 @@ class Stage3Problem:
     def temporal_terms(self, var: SequenceVariables) -> dict[str, torch.Tensor]:
         """Weighted (T,) temporal terms, the orientation change measured as Stage 2 does (chordal)."""
         return temporal_terms(var.transl, var.orient, var.pose(0, self.T), temporal_weights(self.cfg.energy),
-                              orientation="chordal")
+                              orientation="chordal", gaps=self.gaps)
 
     def terms(self, var: SequenceVariables, refresh: bool = False) -> dict[str, torch.Tensor]:
         """Every weighted per-frame (T,) term of E3 and their sum "total" (graph kept)."""
@@ -334,6 +335,7 @@ def run_stage3(
     stage2_config: Stage2Config | None = None,
     hits: list[FrameHits] | None = None,
     segmenter: DeformableSegmenter | None = None,
+    frame_gaps=None,
 ) -> Stage3Result:
     """Stage 3 on a sequence of T frames, everything in the camera frame.
 
@@ -346,12 +348,13 @@ def run_stage3(
     hits: T FrameHits for E_obs when ``stage2`` is BodyParams (None: no E_obs; every contact vertex
         goes to E_un); must be None when ``stage2`` is a Stage2Result.
     segmenter: which scene vertices are deformable (default: ``scene_cam.deformable``).
+    frame_gaps: (T,) time between frames in nominal periods for the temporal terms; None: even.
     Deterministic: same inputs and config, same result.
     """
     start = time.perf_counter()
     params, hits = stage3_start(stage2, hits)
     pb = Stage3Problem(params, keypoints, contact_probs, scene_cam, K, dist, body_model, config, stage2_config,
-                       hits, segmenter)
+                       hits, segmenter, frame_gaps)
     return solve_stage3(pb, start)
 
 

@@ -174,7 +174,7 @@ class ElasticProblem(Stage3Problem):
     def __init__(self, params: BodyParams, keypoints, contact_probs, scene_cam: SceneMesh, K, dist,
                  body_model: BodyModel, gravity_cam, config: ElasticConfig | None = None,
                  stage2_config: Stage2Config | None = None, hits: list[FrameHits] | None = None,
-                 segmenter: DeformableSegmenter | None = None):
+                 segmenter: DeformableSegmenter | None = None, frame_gaps=None):
         self.ecfg = ElasticConfig() if config is None else config
         if not isinstance(self.ecfg, ElasticConfig):
             raise TypeError(f"config: expected an ElasticConfig, got {type(self.ecfg).__name__}")
@@ -184,7 +184,7 @@ class ElasticProblem(Stage3Problem):
         self.down = g / np.linalg.norm(g)
         self._scene_cam, self._segmenter = scene_cam, segmenter
         super().__init__(params, keypoints, contact_probs, scene_cam, K, dist, body_model, self.ecfg.refine,
-                         stage2_config, hits, segmenter)
+                         stage2_config, hits, segmenter, frame_gaps)
 
     def _build_frames(self, verts0: np.ndarray) -> None:
         cfg, T = self.cfg, self.T
@@ -310,6 +310,7 @@ def run_stage3_elastic(
     stage2_config: Stage2Config | None = None,
     hits: list[FrameHits] | None = None,
     segmenter: DeformableSegmenter | None = None,
+    frame_gaps=None,
 ) -> Stage3Result:
     """``mcd_elastic``'s refinement on T frames in the camera frame; arguments as
     :func:`mcd.stages.stage3.run_stage3`, plus gravity_cam (3,), gravity's direction in the camera frame.
@@ -318,5 +319,5 @@ def run_stage3_elastic(
     start = time.perf_counter()
     params, hits = stage3_start(stage2, hits)
     pb = ElasticProblem(params, keypoints, contact_probs, scene_cam, K, dist, body_model, gravity_cam, config,
-                        stage2_config, hits, segmenter)
+                        stage2_config, hits, segmenter, frame_gaps)
     return solve_stage3(pb, start)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 #: Command modules, in the order ``mcd --help`` lists them.
 COMMAND_MODULES = (
@@ -40,17 +41,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _format_warning(message, category, filename, lineno, line=None) -> str:
+    """One line per warning, as the commands' own messages (not Python's file:line form)."""
+    return f"[mcd] warning ({category.__name__}): {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
+    previous, warnings.formatwarning = warnings.formatwarning, _format_warning
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:  # every write is atomic: a rerun resumes
         print(f"[mcd {args.command}] interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a folder that cannot be written (read-only, under a file, disk full)
+        where = exc.filename if exc.filename is not None else "(file system)"
+        print(f"[mcd {args.command}] {where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    finally:
+        warnings.formatwarning = previous
 
 
 if __name__ == "__main__":
