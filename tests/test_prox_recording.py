@@ -9,7 +9,7 @@ import pytest
 from mcd.io import read_results
 from mcd.io.prox import ProxReadWarning, ProxRecordingConfig, read_prox_recording
 from tests.fixtures import seated_sequence
-from tests.prox_fixture import RECORDING, person_mask, write_prox_recording
+from tests.prox_fixture import person_mask, write_real_prox_recording
 from validation.cli import main
 from validation.evaluate import posed_points
 
@@ -21,7 +21,7 @@ KEPT = [t for t in range(T) if t != DROP]
 def recording(tmp_path_factory):
     root = tmp_path_factory.mktemp("prox") / "PROX"
     seq = seated_sequence(T=T)
-    return seq, write_prox_recording(root, seq, drop=DROP, outside_frame=0), root / "PROX.yaml"
+    return seq, write_real_prox_recording(root, seq, drop=DROP, outside_frame=0), root / "PROX.yaml"
 
 
 def test_the_reader_undoes_prox_conventions(recording):
@@ -40,8 +40,7 @@ def test_the_reader_undoes_prox_conventions(recording):
     np.testing.assert_allclose(read.keypoints_array()[1:], expected[1:], atol=1e-4)
     for i, t in enumerate(KEPT):  # un-mirrored masks are the body's silhouette again
         np.testing.assert_array_equal(read.frames[i].person_mask, person_mask(seq, t))
-    soft = np.array(seq.scene.label_names)[seq.scene.labels] == "seat"
-    np.testing.assert_array_equal(read.scene.deformable, soft)  # PROX-E "sofa" on the seat
+    np.testing.assert_array_equal(read.scene.deformable, seq.scene.deformable)  # PROX-E labels, sofa on the seat
 
 
 @pytest.mark.slow
@@ -52,7 +51,7 @@ def test_mcd_full_fits_the_recording_and_deforms_the_sofa(recording, tmp_path):
         code = main(["fit", str(rec), "--method", "mcd_full", "--out", str(out), "--prox-config", str(yaml)])
     assert code == 0
     assert json.loads((out / "run.json").read_text())["prox_reader"]["prox_config"] == str(yaml)
-    res = read_results(out / RECORDING)
+    res = read_results(out / rec.name)
     assert "keypoints_outside_image" in res.diagnostics[0]["flags"]
     # The deformed scene, back in the world frame: the sofa moved, the floor did not.
     c2w = np.linalg.inv(seq.camera.world_to_camera)

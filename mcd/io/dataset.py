@@ -258,18 +258,20 @@ def _label_colors(num_labels: int) -> np.ndarray:
 
 
 def write_ply(
-    path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None
+    path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None,
+    double: bool = False,
 ) -> Path:
-    """Atomically write a binary little-endian PLY: vertices (N, 3) as float32, faces (F, 3),
-    optional per-vertex colors (N, 3) uint8."""
+    """Atomically write a binary little-endian PLY: vertices (N, 3) as float32 (float64 when
+    ``double``: a scene that must read back exactly), faces (F, 3), optional per-vertex colors (N, 3) uint8."""
     n, f = len(vertices), len(faces)
-    props = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    kind, name = ("<f8", "double") if double else ("<f4", "float")
+    props = [("x", kind), ("y", kind), ("z", kind)]
     if colors is not None:
         props += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     vert = np.empty(n, dtype=props)
-    vert["x"], vert["y"], vert["z"] = np.asarray(vertices, np.float32).T
+    vert["x"], vert["y"], vert["z"] = np.asarray(vertices, np.float64 if double else np.float32).T
     header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
-    header += [f"property float {p}" for p in "xyz"]
+    header += [f"property {name} {p}" for p in "xyz"]
     if colors is not None:
         vert["red"], vert["green"], vert["blue"] = np.asarray(colors, np.uint8).T
         header += [f"property uchar {c}" for c in ("red", "green", "blue")]

@@ -294,10 +294,10 @@ def read_prox_scene(
 
 
 def semantics_file(root: Path, scene_name: str) -> Path | None:
-    """The labels file of a scene: PROX-E's ``scenes_semantics/<scene>_withlabels.ply``, else our
-    ``scene_semantics/<scene>.npz``; None when neither exists."""
-    for path in (root / "scenes_semantics" / f"{scene_name}_withlabels.ply",
-                 root / "scene_semantics" / f"{scene_name}.npz"):
+    """The labels file of a scene: our exact ``scene_semantics/<scene>.npz`` (``mcd export`` writes
+    it beside PROX-E's), else PROX-E's ``scenes_semantics/<scene>_withlabels.ply``; None when neither."""
+    for path in (root / "scene_semantics" / f"{scene_name}.npz",
+                 root / "scenes_semantics" / f"{scene_name}_withlabels.ply"):
         if path.is_file():
             return path
     return None

@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "validation.cli.generate",
     "validation.cli.fit",
     "validation.cli.evaluate",
+    "validation.cli.export",
     "validation.cli.view",
     "validation.cli.bench",
     "validation.cli.stress",
