@@ -27,6 +27,8 @@ RIGID_TRANSFORM_TOL = 1e-5
 #: A PROX cam2world whose rotation block misses RIGID_TRANSFORM_TOL by no more than this (files
 #: rounded to 4 decimals miss it by up to ~3e-4) is re-orthonormalised with a warning, not refused.
 CAM2WORLD_REPAIR_TOL = 1e-3
+#: A frame gap within this of a whole number of frame periods is that number (Sequence.frame_gaps).
+FRAME_GAP_SNAP = 0.25
 #: PROX-E semantic labels reach a scene vertex from the nearest labelled vertex within this (m).
 SEMANTICS_TRANSFER_DIST = 0.02
 

@@ -24,7 +24,7 @@ from mcd.baselines import (
     run_prox,
 )
 from mcd.energy.penetration import sdf_penetration_term
-from mcd.energy.temporal import temporal_terms
+from mcd.energy.temporal import check_frame_gaps, temporal_terms
 from mcd.geometry.nearest import ScenePoints
 from mcd.body import load_body_model, transform_params
 from mcd.camera import project_points
@@ -190,6 +190,12 @@ def test_each_term_contributes_to_the_gradient():
     assert terms["temporal_transl"].tolist() == pytest.approx([0.0, 0.01])
     sum(t.sum() for t in terms.values()).backward()
     assert x.grad[0, 0] < 0 < x.grad[1, 0]
+    # Over a dropped frame (a gap of 2 periods) the same step is a quarter of the cost: a velocity term.
+    x3 = torch.tensor([[0.0, 0, 0], [0.1, 0, 0], [0.3, 0, 0]])
+    gapped = temporal_terms(x3, x3 * 0, torch.zeros(3, 4, 3), gaps=check_frame_gaps([1.0, 1.0, 2.0], 3, x3.dtype))
+    assert gapped["temporal_transl"].tolist() == pytest.approx([0.0, 0.01, 0.01])
+    with pytest.raises(ValueError, match=r"frame_gaps: expected finite positive frame periods"):
+        check_frame_gaps([1.0, 0.0, 2.0], 3, x3.dtype)
 
 
 def test_every_weighted_term_acts_on_the_gradient(model):

@@ -153,3 +153,18 @@ def test_evaluate_errors_are_one_line_with_exit_2(dataset, tmp_path, capsys):
     assert main(["evaluate", str(dataset), str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no results in this folder" in err[0]
+
+
+def test_prox_reader_options_build_its_config():
+    from mcd.io.prox import ProxRecordingConfig
+    from validation.cli import build_parser
+    from validation.cli.fit import build_prox_config
+
+    args = build_parser().parse_args(["fit", "rec", "--method", "mcd_full", "--out", "o", "--no-flip",
+                                      "--intrinsics", "calibration", "--image-size", "640", "480",
+                                      "--deformable-labels", "sofa", "cushion", "--fps", "15", "--start", "2"])
+    assert build_prox_config(args) == ProxRecordingConfig(
+        flip_images=False, intrinsics="calibration", image_size=(640, 480), deformable_labels=("sofa", "cushion"),
+        fps=15.0, start=2)
+    assert build_prox_config(build_parser().parse_args(["fit", "r", "--method", "smplifyx", "--out", "o"])) == \
+        ProxRecordingConfig()

@@ -51,7 +51,7 @@ def test_export_reads_back_to_the_same_inputs(exported):
     np.testing.assert_array_equal(back.camera.K, seq.camera.K)
     np.testing.assert_array_equal(back.camera.dist, seq.camera.dist)
     np.testing.assert_allclose(back.camera.world_to_camera, seq.camera.world_to_camera, atol=1e-12)
-    for key in ("vertices", "faces", "labels", "deformable"):
+    for key in ("vertices", "faces", "labels", "deformable", "part_ids"):
         np.testing.assert_array_equal(getattr(back.scene, key), getattr(seq.scene, key))
     assert back.scene.label_names == seq.scene.label_names and back.fps == seq.fps
     np.testing.assert_array_equal(back.frame_gaps(), np.ones(T))
@@ -66,6 +66,17 @@ def test_export_reads_back_to_the_same_inputs(exported):
     np.testing.assert_allclose(mesh.vertices, seq.gt.vertices[1], atol=1e-6)
     np.testing.assert_array_equal(read_body_params(gt / "body_params.npz").pose, seq.gt.body.pose)
     assert len(list((gt / "scenes").glob("*.ply"))) == T
+
+
+def test_export_resumes_only_its_own_data(exported, tmp_path, capsys):
+    root, seq = exported
+    assert main(["export", str(root / "data"), "--format", "prox", "--out", str(root / "prox"),
+                 "--image-format", "png"]) == 0  # done already: kept
+    other = seated_sequence(T=2)  # another dataset, the same sequence name
+    write_sequence(tmp_path / "other", other)
+    write_dataset_manifest(tmp_path / "other", config={}, seed=1)
+    assert main(["export", str(tmp_path / "other"), "--format", "prox", "--out", str(root / "prox")]) == 2
+    assert "holds an export of other data" in capsys.readouterr().err
 
 
 @pytest.mark.slow

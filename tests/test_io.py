@@ -359,6 +359,8 @@ def test_frame_times_and_flags_round_trip(written, tmp_path):
     np.testing.assert_allclose(back.frame_gaps(), [1.0, 1.0, 2.0])
     assert back.fingerprint() == seq.fingerprint() != ds.read_sequence(ds.write_sequence(
         tmp_path / "even", Sequence(**{**vars(seq), "frame_times": None}))).fingerprint()
+    back.frame_times = np.array([0.0, 0.201, 0.599])  # times rounded in names: still whole periods
+    np.testing.assert_array_equal(back.frame_gaps(), [1.0, 1.0, 2.0])
     seq.frame_times = np.array([0.0, 0.2, 0.1])
     with pytest.raises(DatasetFormatError, match=r"field 'frame_times': expected strictly increasing times"):
         ds.write_sequence(tmp_path / "bad", seq)

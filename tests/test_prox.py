@@ -15,7 +15,8 @@ from mcd.io.errors import DatasetFormatError
 from mcd.io.lazy import LazyFrames
 from mcd.io.openpose import write_openpose_json
 from mcd.io.prox import (
-    MPCAT40, PROX_YAML_INTRINSICS, ProxReadWarning, ProxRecordingConfig, is_prox_recording, read_prox_recording,
+    MPCAT40, PROX_YAML_INTRINSICS, ProxReadWarning, ProxRecordingConfig, frame_time, is_prox_recording, nominal_fps,
+    read_prox_recording,
 )
 
 W, H, T = 40, 30, 4
@@ -244,8 +245,16 @@ def test_dropped_frames_make_longer_gaps(prox):
     seq = read(rec)
     assert seq.meta["frame_stems"] == [STEMS[0], STEMS[1], STEMS[3]]
     np.testing.assert_allclose(seq.frame_times, [0.0, 0.033, 0.099])
-    assert seq.fps == pytest.approx(1 / 0.0495)  # the median step; give fps when few frames remain
-    np.testing.assert_allclose(read(rec, fps=1 / 0.033).frame_gaps(), [1.0, 1.0, 2.0])
+    # Two steps, one of them a drop, do not tell the period: give fps then.
+    np.testing.assert_array_equal(read(rec, fps=1 / 0.033).frame_gaps(), [1.0, 1.0, 2.0])
+
+
+def test_nominal_fps_counts_whole_periods():
+    names = [f"s001_frame_{i + 1:05d}__00.00.{int(round(1000 * i / 30)) // 1000:02d}."
+             f"{int(round(1000 * i / 30)) % 1000:03d}" for i in range(12) if i not in (4, 8, 9)]
+    times = np.array([frame_time(n) for n in names])
+    assert nominal_fps(times) == pytest.approx(30.0, rel=1e-3) and nominal_fps(None) == 30.0
+    assert frame_time("s001_frame_00001__01.02.03.004") == pytest.approx(3723.004)
 
 
 def test_several_people_and_points_just_outside(prox):

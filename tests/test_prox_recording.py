@@ -64,3 +64,8 @@ def test_mcd_full_fits_the_recording_and_deforms_the_sofa(recording, tmp_path):
     gt_joints, _ = posed_points(seq.gt.body, "world", np.eye(4))
     pje = np.linalg.norm(joints - gt_joints[KEPT], axis=-1).mean()
     assert pje < 0.1, f"PJE {1000 * pje:.1f} mm"
+    # Scored as it was read (run.json's prox_reader): without ground truth, non-collision.
+    report = tmp_path / "report.json"
+    assert main(["evaluate", str(rec), str(out), "--json", str(report)]) == 0
+    row = json.loads(report.read_text())["methods"]["mcd_full"]
+    assert row["frames"] == len(KEPT) and 0.0 <= row["non_collision_pct"] <= 100.0

@@ -229,15 +229,12 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
                                               gt.scene_contact))
 
 
-def _load_sequences(data: Path) -> list[Sequence]:
-    from mcd.io import read_dataset, read_sequence
-    from mcd.io.prox import is_prox_recording, read_prox_recording
+def _load_sequences(data: Path, results_roots: list[Path]) -> list[Sequence]:
+    """The sequences of ``data``; a PROX recording read as its fits read it (``reader_config_of``)."""
+    from validation.fit import iter_sequence_dirs, load_sequence, reader_config_of
 
-    if is_prox_recording(data):
-        return [read_prox_recording(data)]
-    if (data / "sequence.json").is_file():
-        return [read_sequence(data, load_frames="lazy")]
-    return [read_sequence(d, load_frames="lazy") for d in read_dataset(data)]
+    prox = reader_config_of(results_roots)
+    return [load_sequence(d, prox) for d in iter_sequence_dirs(data)]
 
 
 def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False) -> dict:
@@ -250,7 +247,7 @@ def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False)
     listed under "missing" either way; with it, an empty folder is skipped). Results written before fingerprints existed are scored
     with a warning on stderr.
     """
-    sequences = {s.name: s for s in _load_sequences(Path(data))}
+    sequences = {s.name: s for s in _load_sequences(Path(data), results_roots)}
     with_gt = all(s.gt is not None for s in sequences.values())
     fingerprints: dict[str, str] = {}
     pools: dict[str, _Pool] = {}

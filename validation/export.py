@@ -15,6 +15,7 @@ scan per scene)::
     OUT/<scene>/gt/<rec>/body_params.npz      ground truth beside it (generated data): body params,
     OUT/<scene>/gt/<rec>/meshes/<stem>/000.ply    per-frame body meshes (PROX's fitting-output layout),
     OUT/<scene>/gt/<rec>/scenes/<stem>.ply        per-frame deformed scenes
+    OUT/<scene>/export_source.json            the sequence and data fingerprint it came from
 
 ``<scene>`` is the sequence name with '_' turned into '-' (PROX names a recording
 ``<scene>_<subject>_<take>``); ``<stem>`` is PROX's ``s001_frame_00001__00.00.00.033`` with the
@@ -30,7 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from mcd.io import Sequence, read_dataset, read_sequence, write_body_params
-from mcd.io._files import atomic_directory, atomic_write_bytes, save_npz, write_image, write_json
+from mcd.io._files import atomic_directory, atomic_write_bytes, read_json, save_npz, write_image, write_json
 from mcd.io.dataset import write_ply
 from mcd.io.openpose import write_openpose_json
 from mcd.io.prox import KEYPOINT_SUFFIX, MPCAT40, MPCAT40_RED_STEP
@@ -38,8 +39,10 @@ from mcd.io.prox import KEYPOINT_SUFFIX, MPCAT40, MPCAT40_RED_STEP
 __all__ = ["export_prox", "frame_stem", "mpcat40_index", "prox_names", "write_prox_recording",
            "write_proxe_semantics"]
 
+#: Per exported root: the sequence folder and the data fingerprint it was written from (resume check).
+EXPORT_SOURCE = "export_source.json"
 #: Our scene labels -> mpcat40 classes, by name prefix (the first that matches); others are "misc".
-_MPCAT40_OF_PREFIX = (("sofa", "sofa"), ("bed", "bed"), ("stool", "stool"), ("beanbag", "seating"),
+_MPCAT40_OF_PREFIX = (("sofa", "sofa"), ("bed", "bed"), ("mattress", "bed"), ("stool", "stool"), ("beanbag", "seating"),
                       ("floor", "floor"), ("wall", "wall"), ("table", "table"), ("cabinet", "cabinet"),
                       ("chair", "chair"), ("box", "objects"))
 
@@ -114,7 +117,7 @@ def write_prox_recording(root: Path, seq: Sequence, image_format: str = "jpg") -
     (root / "scene_semantics").mkdir()
     save_npz(root / "scene_semantics" / f"{scene_name}.npz",
              {"labels": np.asarray(scene.labels, np.int32), "label_names": np.array(scene.label_names, dtype=str),
-              "deformable": np.asarray(scene.deformable, bool)})
+              "deformable": np.asarray(scene.deformable, bool), "part_ids": np.asarray(scene.part_ids, np.int32)})
     if seq.gt is not None:
         _write_ground_truth(root / "gt" / rec_name, seq, stems)
     return rec
@@ -146,9 +149,15 @@ def export_prox(data: Path, out: Path, image_format: str = "jpg", progress: bool
         seq = read_sequence(seq_dir, load_frames="lazy")
         scene_name, rec_name = prox_names(seq)
         final = out / scene_name
-        if not final.is_dir():
-            with atomic_directory(final, overwrite=False) as tmp:
-                write_prox_recording(tmp, seq, image_format)
+        source = {"sequence": str(seq_dir), "data_fingerprint": seq.fingerprint()}
+        if final.is_dir():  # resume: only this very sequence counts as done
+            if (final / EXPORT_SOURCE).is_file() and read_json(final / EXPORT_SOURCE) == source:
+                recordings.append(final / "recordings" / rec_name)
+                continue
+            raise ValueError(f"{final}: holds an export of other data than {seq_dir}; use another --out or remove it")
+        with atomic_directory(final, overwrite=False) as tmp:
+            write_prox_recording(tmp, seq, image_format)
+            write_json(tmp / EXPORT_SOURCE, source)
         recordings.append(final / "recordings" / rec_name)
     write_json(out / "export.json", {"format": "prox", "source": str(data), "image_format": image_format,
                                      "recordings": [str(r.relative_to(out)) for r in recordings],

@@ -37,6 +37,23 @@ def load_sequence(path: Path, prox: ProxRecordingConfig | None = None) -> Sequen
     return read_sequence(path, load_frames="lazy")
 
 
+def reader_config_of(results_roots: list[Path]) -> ProxRecordingConfig | None:
+    """How the fits in ``results_roots`` read their PROX recording (their run.json's ``prox_reader``),
+    so that scoring or viewing them reads the same inputs; None when none was a PROX fit. Results
+    folders that read it differently are a ValueError."""
+    from mcd.config import config_from_dict
+
+    found = {}
+    for root in results_roots:
+        run = Path(root) / "run.json"
+        if run.is_file() and "prox_reader" in (data := read_json(run)):
+            found[str(root)] = data["prox_reader"]
+    if len({repr(v) for v in found.values()}) > 1:
+        raise ValueError(f"results folders read the PROX recording differently ({', '.join(found)}): score them "
+                         "separately")
+    return config_from_dict(ProxRecordingConfig, next(iter(found.values()))) if found else None
+
+
 class StrictRefusal(RuntimeError):
     """``--strict``: the run finished, but most of its frames failed or fell back (exit code 3)."""
 
@@ -86,6 +103,8 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
     dirs = iter_sequence_dirs(data)
     if any(is_prox_recording(d) for d in dirs):
         run["prox_reader"] = config_to_dict(prox if prox is not None else ProxRecordingConfig())
+    elif prox is not None and prox != ProxRecordingConfig():
+        raise ValueError(f"{data}: PROX reader options were given, but this is not a PROX-style recording")
     _check_resumable(out, run)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "run.json", {**run, "package_versions": package_versions(), "data": str(data)})

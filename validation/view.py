@@ -47,7 +47,7 @@ from mcd.io import DatasetFormatError, MethodResult, Sequence, list_results, rea
 from mcd.io._files import _temp_sibling
 from validation import metrics
 from validation.evaluate import posed_points
-from validation.fit import iter_sequence_dirs, load_sequence
+from validation.fit import iter_sequence_dirs, load_sequence, reader_config_of
 from validation.report import display_name, method_color, ordered_methods
 
 #: OpenPose BODY_25 limbs (keypoint index pairs), drawn between the 2D detections.
@@ -422,7 +422,8 @@ def write_view(data: str | Path, results: list[str | Path] = (), sequence: str |
     tic = time.perf_counter()
     data = Path(data)
     dirs = iter_sequence_dirs(data)
-    sequences = {d.name: load_sequence(d) for d in select_sequences(dirs, sequence, data)}
+    prox = reader_config_of(list(results))
+    sequences = {d.name: load_sequence(d, prox) for d in select_sequences(dirs, sequence, data)}
     per_seq = results_for_sequences(data, list(results), sequences, [d.name for d in dirs])
     summary = write_recording(list(sequences.values()), per_seq, out)
     summary.seconds = time.perf_counter() - tic

@@ -54,7 +54,7 @@ def run_posa(
     body_model: BodyModel,
     config: PosaConfig | None = None,
     scene: BaselineScene | None = None,
-    frame_gaps=None,
+    frame_gaps: np.ndarray | None = None,
 ) -> BaselineResult:
     """The POSA baseline on T frames.
 

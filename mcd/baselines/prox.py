@@ -269,7 +269,7 @@ def fit_baseline(
     contact_sets,
     config: BaselineConfig,
     scene: BaselineScene | None = None,
-    frame_gaps=None,
+    frame_gaps: np.ndarray | None = None,
 ) -> BaselineResult:
     """The optimisation shared by PROX and POSA, with given contact candidates.
 
@@ -369,7 +369,7 @@ def run_prox(
     body_model: BodyModel,
     config: ProxConfig | None = None,
     scene: BaselineScene | None = None,
-    frame_gaps=None,
+    frame_gaps: np.ndarray | None = None,
 ) -> BaselineResult:
     """The PROX baseline on T frames (see the module docstring); arguments as :func:`fit_baseline`,
     the contact candidates being ``config.contact_parts`` in every frame."""

@@ -159,8 +159,8 @@ def read_prox_camera(root: Path, scene_name: str, width: int, height: int, cfg: 
     the cam2world of its scene. Color.json's ``k`` may hold 4 (k1, k2, p1, p2) or 5 values."""
     calib_json = root / "calibration" / "Color.json"
     src = str(calib_json)
-    calib = read_json(calib_json)
     if cfg.intrinsics == "calibration":
+        calib = read_json(calib_json)
         K = json_array(get_field(calib, "camera_mtx", src), src, "camera_mtx", (3, 3))
         check_intrinsics(K, src, "camera_mtx")
         k = get_field(calib, "k", src)
@@ -189,15 +189,16 @@ def read_prox_camera(root: Path, scene_name: str, width: int, height: int, cfg: 
     return camera, used
 
 
-def scan_parts(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(N,) int32 part ids of a scan: the connected components of its faces, coincident vertices
-    joined first (``clean_mesh``'s merge), so that a crack in the scan does not split an object."""
+def scan_parts(vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(N,) int32 part ids of a scan: the connected components of its faces, coincident vertices of
+    the same label (N,) joined first (``clean_mesh``'s merge), so that a crack does not split an
+    object and a sofa resting on the floor is not joined to it."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     from mcd.geometry.mesh import clean_mesh
 
-    merged = clean_mesh(vertices, faces, drop_unreferenced=False).vertex_map  # every vertex kept: no -1
+    merged = clean_mesh(vertices, faces, drop_unreferenced=False, groups=labels).vertex_map  # no -1: all kept
     n = int(merged.max()) + 1
     edges = merged[faces][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     adj = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
@@ -240,16 +241,18 @@ def read_proxe_labels(path: Path, vertices: np.ndarray) -> tuple[np.ndarray, lis
     return labels, list(MPCAT40)
 
 
-def _read_npz_labels(path: Path, n: int) -> tuple[np.ndarray, list[str], np.ndarray]:
+def _read_npz_labels(path: Path, n: int) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray | None]:
     src = str(path)
-    data = load_npz(path, ("labels", "label_names"), ("deformable",))
+    data = load_npz(path, ("labels", "label_names"), ("deformable", "part_ids"))
     labels = check_array(data["labels"], src, "labels", ("N",), {"N": n}, kinds="iu").astype(np.int32)
     names = data["label_names"]
     if names.ndim != 1 or names.dtype.kind != "U":
         raise DatasetFormatError(src, "label_names", "a (L,) str array", f"shape {names.shape} dtype {names.dtype}")
     marked = (check_array(data["deformable"], src, "deformable", ("N",), {"N": n}, dtype=np.bool_)
               if "deformable" in data else np.zeros(n, bool))
-    return labels, [str(x) for x in names], marked
+    parts = (check_array(data["part_ids"], src, "part_ids", ("N",), {"N": n}, kinds="iu").astype(np.int32)
+             if "part_ids" in data else None)
+    return labels, [str(x) for x in names], marked, parts
 
 
 def read_prox_scene(
@@ -258,9 +261,9 @@ def read_prox_scene(
     """Scene mesh (vertex order kept) with labels and deformable flags.
 
     semantics_path: a PROX-E ``.ply`` (see ``read_proxe_labels``) or our ``.npz`` holding
-    ``labels`` (N,) int, ``label_names`` (L,) str and optionally ``deformable`` (N,) bool;
-    None: every vertex "unknown". A vertex is deformable when the npz marks it or its label
-    matches a pattern of ``deformable_labels``. part_ids: see ``scan_parts``.
+    ``labels`` (N,) int, ``label_names`` (L,) str and optionally ``deformable`` (N,) bool and
+    ``part_ids`` (N,) int; None: every vertex "unknown". A vertex is deformable when the npz marks
+    it or its label matches a pattern of ``deformable_labels``. part_ids: the npz's, else ``scan_parts``.
     A scene where nothing is deformable gets a ProxReadWarning: the deforming methods leave it as it is.
     """
     from mcd.stages.deformable import LabelSegmenter
@@ -273,15 +276,15 @@ def read_prox_scene(
             ply_path, "face", "a mesh with vertices and triangles", f"{len(vertices)} vertices, {len(faces)} faces"
         )
     n = len(vertices)
-    marked = np.zeros(n, bool)
+    marked, parts = np.zeros(n, bool), None
     if semantics_path is None:
         labels, names = np.zeros(n, np.int32), ["unknown"]
     elif semantics_path.suffix.lower() == ".npz":
-        labels, names, marked = _read_npz_labels(semantics_path, n)
+        labels, names, marked, parts = _read_npz_labels(semantics_path, n)
     else:
         labels, names = read_proxe_labels(semantics_path, vertices)
     scene = SceneMesh(vertices=vertices, faces=faces, labels=labels, label_names=names, deformable=marked,
-                      part_ids=scan_parts(vertices, faces))
+                      part_ids=parts if parts is not None else scan_parts(vertices, faces, labels))
     if deformable_labels:
         scene.deformable = marked | LabelSegmenter(tuple(deformable_labels)).deformable_mask(scene)
     check_scene(scene, str(semantics_path or ply_path), {}, prefix="")
@@ -317,6 +320,17 @@ def _frame_times(stems: list[str], source: Path) -> np.ndarray | None:
     if any(t is None for t in times):
         return None
     return check_frame_times(np.asarray(times) - times[0], str(source), "frame names (timestamps)", len(stems))
+
+
+def nominal_fps(times: np.ndarray | None) -> float:
+    """The frame rate of frame times (T,) s that may skip frames: the median step gives the period,
+    every step is rounded to a whole number of periods, and fps = periods / elapsed time (so that
+    millisecond names of 30 fps frames give 30, not 1 / 0.033). 30 without times or with one frame."""
+    if times is None or len(times) < 2:
+        return 30.0
+    steps = np.diff(times)
+    periods = np.maximum(np.rint(steps / np.median(steps)), 1.0)
+    return float(periods.sum() / (times[-1] - times[0]))
 
 
 def _load_prox_frame(
@@ -421,6 +435,13 @@ def read_prox_recording(
     camera, camera_used = read_prox_camera(root, scene_name, w, h, cfg, size_source)
     semantics = Path(cfg.semantics) if cfg.semantics is not None else semantics_file(root, scene_name)
     scene = read_prox_scene(root / "scenes" / f"{scene_name}.ply", semantics, cfg.deformable_labels)
+    if cfg.deformable_labels != ProxRecordingConfig.deformable_labels:  # the user's: a typo should show
+        from mcd.stages.deformable import LabelSegmenter
+
+        unmatched = [p for p in cfg.deformable_labels if not LabelSegmenter((p,)).deformable_mask(scene).any()]
+        if unmatched:
+            warnings.warn(f"{scene_name}: deformable_labels {unmatched} match no vertex's label", ProxReadWarning,
+                          stacklevel=2)
 
     keypoints = np.zeros((len(stems), NUM_BODY25, 3), np.float32)
     for t, stem in enumerate(stems):
@@ -433,9 +454,8 @@ def read_prox_recording(
         flags.setdefault(t, []).extend(read.flags)
     if all("missing_keypoints_file" in flags.get(t, ()) for t in range(len(stems))):
         raise DatasetFormatError(kp_dir, WHOLE_FILE, f"a <frame>{KEYPOINT_SUFFIX} for some frame", "none for any frame")
-    times = _frame_times(stems, kp_dir)
-    fps = cfg.fps if cfg.fps is not None else (
-        1.0 / float(np.median(np.diff(times))) if times is not None and len(times) > 1 else 30.0)
+    times = _frame_times(stems, rec / "Color" if color_files is not None else kp_dir)
+    fps = cfg.fps if cfg.fps is not None else nominal_fps(times)
     loader = functools.partial(_load_prox_frame, color_files, mask_files, keypoints, w, h, cfg.flip_images,
                                cfg.mask_foreground == "bright")
     frames = LazyFrames(loader, keypoints) if load_frames == "lazy" else [loader(t) for t in range(len(stems))]

@@ -142,12 +142,22 @@ class Sequence:
 
     def frame_gaps(self) -> np.ndarray:
         """(T,) float64 time from frame t-1 to frame t in nominal frame periods (1 / fps); frame 0
-        and evenly spaced frames have 1. The temporal terms allow a longer step over a longer gap."""
+        and evenly spaced frames have 1. The temporal terms allow a longer step over a longer gap.
+        A gap within FRAME_GAP_SNAP of a whole number of periods is that number: frame names
+        round times to milliseconds, and a dropped frame is a whole period."""
+        from mcd.tolerances import FRAME_GAP_SNAP
+
         T = self.num_frames
         if self.frame_times is None:
             return np.ones(T)
+        times = np.asarray(self.frame_times, np.float64)
+        if times.shape != (T,):
+            raise ValueError(f"frame_times: expected shape ({T},) (T,), got {times.shape}")
         gaps = np.ones(T)
-        gaps[1:] = np.diff(np.asarray(self.frame_times, np.float64)) * float(self.fps)
+        gaps[1:] = np.diff(times) * float(self.fps)
+        whole = np.rint(gaps)
+        snap = (np.abs(gaps - whole) <= FRAME_GAP_SNAP) & (whole >= 1)
+        gaps[snap] = whole[snap]
         return gaps
 
     def fingerprint(self) -> str:
@@ -169,7 +179,7 @@ class Sequence:
             a = np.ascontiguousarray(a, dtype=dtype)
             h.update(f"{a.shape}\0".encode())
             h.update(a.tobytes())
-        if self.frame_times is not None:  # absent from the hash when even, so older results still match
+        if self.frame_times is not None:  # absent from the hash without times, so older results still match
             h.update(np.ascontiguousarray(self.frame_times, "<f8").tobytes())
         return h.hexdigest()
 

@@ -272,7 +272,7 @@ def run_stage2(
     body_model: BodyModel,
     config: Stage2Config | None = None,
     scene_index: SceneIndex | None = None,
-    frame_gaps=None,
+    frame_gaps: np.ndarray | None = None,
 ) -> Stage2Result:
     """Stage 2 on a sequence of T frames, everything in the camera frame.
 

@@ -86,7 +86,7 @@ class Stage3Problem:
     def __init__(self, params: BodyParams, keypoints, contact_probs, scene_cam: SceneMesh, K, dist,
                  body_model: BodyModel, config: Stage3Config | None = None,
                  stage2_config: Stage2Config | None = None, hits: list[FrameHits] | None = None,
-                 segmenter: DeformableSegmenter | None = None, frame_gaps=None):
+                 segmenter: DeformableSegmenter | None = None, frame_gaps: np.ndarray | None = None):
         cfg = Stage3Config() if config is None else config
         cfg2 = Stage2Config() if stage2_config is None else stage2_config
         if not isinstance(cfg, Stage3Config):
@@ -335,7 +335,7 @@ def run_stage3(
     stage2_config: Stage2Config | None = None,
     hits: list[FrameHits] | None = None,
     segmenter: DeformableSegmenter | None = None,
-    frame_gaps=None,
+    frame_gaps: np.ndarray | None = None,
 ) -> Stage3Result:
     """Stage 3 on a sequence of T frames, everything in the camera frame.
 

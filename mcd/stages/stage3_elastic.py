@@ -174,7 +174,7 @@ class ElasticProblem(Stage3Problem):
     def __init__(self, params: BodyParams, keypoints, contact_probs, scene_cam: SceneMesh, K, dist,
                  body_model: BodyModel, gravity_cam, config: ElasticConfig | None = None,
                  stage2_config: Stage2Config | None = None, hits: list[FrameHits] | None = None,
-                 segmenter: DeformableSegmenter | None = None, frame_gaps=None):
+                 segmenter: DeformableSegmenter | None = None, frame_gaps: np.ndarray | None = None):
         self.ecfg = ElasticConfig() if config is None else config
         if not isinstance(self.ecfg, ElasticConfig):
             raise TypeError(f"config: expected an ElasticConfig, got {type(self.ecfg).__name__}")
@@ -310,7 +310,7 @@ def run_stage3_elastic(
     stage2_config: Stage2Config | None = None,
     hits: list[FrameHits] | None = None,
     segmenter: DeformableSegmenter | None = None,
-    frame_gaps=None,
+    frame_gaps: np.ndarray | None = None,
 ) -> Stage3Result:
     """``mcd_elastic``'s refinement on T frames in the camera frame; arguments as
     :func:`mcd.stages.stage3.run_stage3`, plus gravity_cam (3,), gravity's direction in the camera frame.
