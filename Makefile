@@ -24,12 +24,13 @@ $(STAMP_APT):
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
 	@mkdir -p $(VENV) && touch $@
 
-$(STAMP_DEPS): pyproject.toml $(STAMP_APT)
+$(STAMP_DEPS): pyproject.toml examples/my_method/pyproject.toml $(STAMP_APT)
 	@echo "[setup] creating $(VENV) and installing pinned dependencies"
 	@[ -x $(BIN)/python ] || $(PY) -m venv $(VENV)
 	@$(BIN)/pip install -q --upgrade pip
 	@$(BIN)/pip install -q torch==2.13.0
 	@$(BIN)/pip install -q -e '.[dev,elastic]'
+	@$(BIN)/pip install -q --no-deps -e examples/my_method
 	@$(BIN)/pip install -q --no-deps pyrender==0.1.45
 	@touch $@
 

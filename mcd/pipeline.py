@@ -4,7 +4,8 @@ Methods: ``smplifyx`` (Stage 1), ``mcd_s1s2`` (Stages 1+2),
 ``mcd_full`` (Stages 1+2+3), ``mcd_elastic`` (Stages 1+2, then Stage 3's loop with an
 elastic model of the soft parts, weight support and one-sided soft hits; beyond the paper),
 ``prox`` and ``posa`` (baselines on the Stage-1 start). All run in the camera frame; results are written with
-``coord_frame="camera"`` (the evaluator maps them to the world).
+``coord_frame="camera"`` (the evaluator maps them to the world). Any other name is a plug-in
+(``module:attr`` or an entry point, :mod:`mcd.methods`, docs/methods.md): :func:`resolve_method`.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from mcd.body import BodyModel, BodyParams, load_body_model
 from mcd.body.transfer import model_for_vertex_count, transfer_vertex_labels
 from mcd.config import DictConfig, bounds, choices, config_to_dict
 from mcd.io import BodyParamsNP, MethodResult, SceneMesh, Sequence, package_versions
+from mcd.methods import MethodInputs, PluginMethod, check_estimate, load_plugin
 from mcd.contacts import (
     ESTIMATORS,
     GeometricContactConfig,
@@ -277,6 +279,63 @@ METHODS: dict[str, Callable[[FitInputs, FitConfig], MethodOutput]] = {
 }
 
 
+@dataclass(frozen=True)
+class ResolvedMethod:
+    """A method name and what runs it: ``run(inputs, cfg) -> MethodOutput``; ``plugin`` for a plug-in."""
+
+    name: str
+    run: Callable[[FitInputs, FitConfig], MethodOutput]
+    plugin: PluginMethod | None = None
+
+
+def resolve_method(name: str) -> ResolvedMethod:
+    """A built-in method of ``METHODS``, else a plug-in (``module:attr`` or an entry point of
+    ``mcd.methods.ENTRY_POINT_GROUP``); ValueError naming the method when it cannot be loaded."""
+    if name in METHODS:
+        return ResolvedMethod(name, METHODS[name])
+    try:
+        plugin = load_plugin(name)
+    except ValueError as exc:
+        raise ValueError(f"{exc}; built-in methods: {sorted(METHODS)}") from None
+    return ResolvedMethod(name, lambda inputs, cfg: _run_plugin(plugin, inputs, cfg), plugin)
+
+
+def resolve_methods(names: list[str] | None) -> list[str]:
+    """The requested method names, each resolved (:func:`resolve_method`), duplicates dropped;
+    default: every built-in method."""
+    if not names:
+        return list(METHODS)
+    return [resolve_method(name).name for name in dict.fromkeys(names)]
+
+
+def method_inputs(inputs: FitInputs) -> MethodInputs:
+    """What a plug-in sees of the prepared inputs: no ground truth, not even its contact labels."""
+    seq = inputs.sequence
+    return MethodInputs(
+        sequence=seq.name, frames=seq.frames, keypoints=inputs.keypoints, person_masks=inputs.person_masks,
+        K=inputs.K, dist=inputs.dist, image_size=inputs.image_size,
+        world_to_camera=np.asarray(seq.camera.world_to_camera, np.float64), scene=inputs.scene_cam,
+        gravity=inputs.gravity_cam, frame_gaps=inputs.frame_gaps, fps=float(seq.fps), body_model=inputs.body_model)
+
+
+def _run_plugin(plugin: PluginMethod, inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
+    """Call the plug-in with its inputs, config and seed, check its estimate, report it like a built-in."""
+    view = method_inputs(inputs)
+    start = time.perf_counter()
+    estimate = check_estimate(plugin.function(view, cfg, cfg.seed), view, plugin.name)
+    seconds = time.perf_counter() - start
+    T = view.num_frames
+    flags = estimate.flags or [[] for _ in range(T)]
+    losses = estimate.losses or [{} for _ in range(T)]
+    body = estimate.body
+    return MethodOutput(
+        params=BodyParams(*(torch.as_tensor(v) for v in (body.shape, body.pose, body.global_orient, body.transl))),
+        reports=[FrameReport(flags=list(f), losses={k: float(v) for k, v in l.items()}) for f, l in zip(flags, losses)],
+        stage_seconds={"method": seconds},
+        scene_vertices=None if estimate.scene_vertices is None else np.asarray(estimate.scene_vertices, np.float32),
+        body_contacts=None if estimate.body_contacts is None else np.asarray(estimate.body_contacts, bool))
+
+
 def _params_to_np(model: BodyModel, params: BodyParams) -> BodyParamsNP:
     p = params.detach()
     return BodyParamsNP(model=model.name, model_version=model.version,
@@ -284,17 +343,23 @@ def _params_to_np(model: BodyModel, params: BodyParams) -> BodyParamsNP:
                         global_orient=p.global_orient.double().numpy(), transl=p.transl.double().numpy())
 
 
+def _result_config(method: ResolvedMethod, cfg: FitConfig) -> dict:
+    """The result's config.json: the method's name (and a plug-in's ``module:attr``) and the FitConfig."""
+    target = {} if method.plugin is None else {"target": method.plugin.target}
+    return {"method": method.name, **target, **config_to_dict(cfg)}
+
+
 def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> MethodResult:
-    """Run ``method`` on one sequence; raise ValueError for an unknown method."""
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
+    """Run ``method`` (:func:`resolve_method`) on one sequence; raise ValueError for a method that cannot
+    be loaded, ``mcd.methods.PluginOutputError`` for a plug-in's estimate outside the protocol."""
+    resolved = resolve_method(method)
     cfg = cfg or FitConfig()
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     fingerprint = seq.fingerprint()  # of the inputs as given, before any stage touches them
     start = time.perf_counter()
     inputs = prepare_inputs(seq, cfg)
-    out = METHODS[method](inputs, cfg)
+    out = resolved.run(inputs, cfg)
     T = len(seq.frames)
     total = time.perf_counter() - start
     per_frame = {f"{k}": v / T for k, v in out.stage_seconds.items()}
@@ -315,6 +380,6 @@ def fit_sequence(seq: Sequence, method: str, cfg: FitConfig | None = None) -> Me
                 "hit_vertex_ids": np.concatenate([h.vertex_ids for h in out.hits]).astype(np.int32)}
     return MethodResult(
         method=method, sequence=seq.name, body=_params_to_np(inputs.body_model, out.params),
-        diagnostics=diagnostics, config={"method": method, **config_to_dict(cfg)}, seed=cfg.seed,
+        diagnostics=diagnostics, config=_result_config(resolved, cfg), seed=cfg.seed,
         package_versions=package_versions(), scene_vertices=out.scene_vertices, coord_frame="camera",
         body_contacts=out.body_contacts, data_fingerprint=fingerprint, **hits)

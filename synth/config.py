@@ -135,6 +135,13 @@ class KeypointConfig(DictConfig):
     (confidence in ``occluded_confidence``, noise x ``occluded_sigma_scale``) or "missing".
     occlusion_tolerance: a surface counts as in front of a keypoint when it is closer
     than the keypoint by more than this (m); keypoints sit inside the body.
+    noise_model: "pixel" (sigma_px for every keypoint, independent per frame) or "oks" (a
+        detector's error: per-keypoint sigma ``oks_scale`` x COCO's OKS sigma x the person's
+        image scale, correlated over ``oks_correlation_s`` seconds, with ``oks_outliers`` of the
+        keypoints on a wrong limb or the other side; ``synth.detectors.oks_noise_process``).
+    oks_scale: the OKS model's factor on COCO's sigmas (1 = COCO's own keypoint spread).
+    oks_outliers: share of keypoints that are outliers (OKS model).
+    oks_correlation_s: correlation time of the OKS model's noise (s); 0 = independent frames.
     """
 
     sigma_px: float = field(default=2.0, metadata=bounds(0.0, 100.0))
@@ -145,6 +152,10 @@ class KeypointConfig(DictConfig):
     occluded_confidence: Range = field(default=(0.05, 0.3), metadata=span(0.0, 1.0))
     occluded_sigma_scale: float = field(default=3.0, metadata=bounds(0.0, 100.0))
     occlusion_tolerance: float = field(default=0.03, metadata=bounds(0.0, 1.0))
+    noise_model: Literal["pixel", "oks"] = "pixel"
+    oks_scale: float = field(default=0.25, metadata=bounds(0.0, 20.0))
+    oks_outliers: float = field(default=0.02, metadata=bounds(0.0, 1.0))
+    oks_correlation_s: float = field(default=0.3, metadata=bounds(0.0, 60.0))
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,12 @@ Keypoints (:func:`detect_keypoints`), per frame, in this order:
    alone (person removed) at its pixel is closer than the keypoint by more than
    ``occlusion_tolerance`` (keypoints lie inside the body, so the person's own
    surface is not part of the test);
-3. Gaussian pixel noise, sigma ``sigma_px`` per coordinate (occluded keypoints:
-   times ``occluded_sigma_scale``);
+3. noise, by ``noise_model``: "pixel": Gaussian, sigma ``sigma_px`` per coordinate; "oks": a
+   detector's error (:func:`oks_noise_process`, drawn for the whole sequence): per keypoint
+   sigma ``oks_scale`` x its COCO OKS sigma x the person's image scale (the square root of the
+   person mask's area, as COCO's OKS scales), correlated over time, and ``oks_outliers`` of the
+   keypoints placed on a wrong limb or on the other side's joint (plus their noise). Occluded
+   keypoints: sigma times ``occluded_sigma_scale``;
 4. confidence: visible keypoints get ``hi - (hi - lo) * min(1, |noise| / (3 sigma))``
    over ``confidence = (lo, hi)``, so larger errors come with lower confidence;
    occluded keypoints get a uniform draw in ``occluded_confidence``, or go missing
@@ -44,10 +48,75 @@ from mcd.camera import project_points, world_to_camera_points
 from mcd.io.structures import CameraInfo
 from synth.config import KeypointConfig, MaskConfig
 
-__all__ = ["KeypointDetections", "degrade_mask", "detect_keypoints", "keypoint_occlusion"]
+__all__ = ["OKS_SIGMAS_BODY25", "KeypointDetections", "OksNoise", "degrade_mask", "detect_keypoints",
+           "keypoint_occlusion", "oks_noise_process", "person_scale"]
 
 _NUM_KP = 25
 _MIN_DEPTH = 0.05  # m; closer points count as behind the camera
+
+#: Per-keypoint OKS sigmas in BODY_25 order: COCO's 17 body keypoints (nose .026, eyes .025,
+#: ears .035, shoulders .079, elbows .072, wrists .062, hips .107, knees .087, ankles .089),
+#: COCO-WholeBody's feet (big toe .068, small toe .066, heel .066), the neck as the shoulders and
+#: the mid-hip as the hips (BODY_25 keypoints COCO does not annotate).
+OKS_SIGMAS_BODY25 = np.array([
+    0.026, 0.079, 0.079, 0.072, 0.062, 0.079, 0.072, 0.062, 0.107, 0.107, 0.087, 0.089, 0.107, 0.087,
+    0.089, 0.025, 0.025, 0.035, 0.035, 0.068, 0.066, 0.066, 0.068, 0.066, 0.066])
+
+
+@dataclass
+class OksNoise:
+    """A sequence's draw of the OKS keypoint-noise model (T frames, K = 25).
+
+    unit: (T, K, 2) noise in units of each keypoint's sigma, unit variance per coordinate,
+    correlated over time. source: (T, K) int, the keypoint whose position a detection takes:
+    itself, or for an outlier another one (a wrong limb) or its left/right counterpart.
+    """
+
+    unit: np.ndarray
+    source: np.ndarray
+
+    @property
+    def outlier(self) -> np.ndarray:
+        """(T, K) bool: the detection lies on another keypoint's position."""
+        return self.source != np.arange(self.source.shape[1])
+
+
+def oks_noise_process(num_frames: int, fps: float, outliers: float, correlation_s: float,
+                      rng: np.random.Generator) -> OksNoise:
+    """Draw the OKS model's noise for T frames at ``fps``.
+
+    The unit noise is an AR(1) process per coordinate, e_t = r e_(t-1) + sqrt(1 - r^2) n_t with
+    r = exp(-1 / (fps * correlation_s)) (0 when correlation_s is 0), so every frame has unit
+    variance and tracked detections drift rather than jump. Each keypoint of each frame is an
+    outlier with probability ``outliers``: half of them take the left/right counterpart's position
+    (a side swap; the midline keypoints, which have none, a wrong limb instead), the others a
+    random other keypoint's (a wrong limb).
+    """
+    if not (isinstance(num_frames, (int, np.integer)) and num_frames >= 1):
+        raise ValueError(f"num_frames: expected an integer >= 1, got {num_frames!r}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps: expected a rate > 0, got {fps!r}")
+    if not 0.0 <= outliers <= 1.0 or not correlation_s >= 0.0:
+        raise ValueError(f"outliers, correlation_s: expected [0, 1] and >= 0, got {outliers!r}, {correlation_s!r}")
+    T, K = int(num_frames), _NUM_KP
+    n = rng.standard_normal((T, K, 2))
+    u_out, u_kind, u_other = rng.random((T, K)), rng.random((T, K)), rng.integers(1, K, (T, K))
+    r = float(np.exp(-1.0 / (fps * correlation_s))) if correlation_s > 0 else 0.0
+    unit = np.empty_like(n)
+    unit[0] = n[0]
+    for t in range(1, T):
+        unit[t] = r * unit[t - 1] + np.sqrt(1.0 - r * r) * n[t]
+    own = np.broadcast_to(np.arange(K), (T, K))
+    flip = np.broadcast_to(np.asarray(BODY25_FLIP), (T, K))
+    wrong_limb = (own + u_other) % K  # any keypoint but itself
+    swap = (u_kind < 0.5) & (flip != own)
+    source = np.where(u_out < outliers, np.where(swap, flip, wrong_limb), own)
+    return OksNoise(unit=unit, source=source)
+
+
+def person_scale(person_mask) -> float:
+    """COCO's object scale s of a person: the square root of its mask area (px); 0 for no mask."""
+    return float(np.sqrt(np.count_nonzero(person_mask)))
 
 
 @dataclass
@@ -98,13 +167,19 @@ def detect_keypoints(
     depth_nonperson,
     cfg: KeypointConfig,
     rng: np.random.Generator,
+    oks: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> KeypointDetections:
     """Synthetic OpenPose BODY_25 detection of one frame (see the module docstring).
 
     keypoints_world: (25, 3) ground-truth 3D BODY_25 keypoints, world frame (m).
     depth_nonperson: (H, W) depth of the scene and occluders without the person
     (``RenderedFrame.depth_nonperson``), or None to skip the occlusion test.
+    oks: with ``cfg.noise_model == "oks"``, this frame's (unit (K, 2), source (K,)) of
+    :func:`oks_noise_process` and the person's scale (:func:`person_scale`, px).
     """
+    if (cfg.noise_model == "oks") != (oks is not None):
+        raise ValueError(f"oks: expected this frame's OKS noise exactly when cfg.noise_model is 'oks' "
+                         f"(noise_model {cfg.noise_model!r}, oks {'given' if oks is not None else 'None'})")
     kw = np.asarray(keypoints_world, dtype=np.float64)
     if kw.shape != (_NUM_KP, 3):
         raise ValueError(f"keypoints_world: expected shape (25, 3), got {kw.shape}")
@@ -132,11 +207,16 @@ def detect_keypoints(
     if depth_nonperson is not None:
         occluded = in_view & keypoint_occlusion(uv, z, depth_nonperson, cfg.occlusion_tolerance)
 
-    sigma = np.where(occluded, cfg.sigma_px * cfg.occluded_sigma_scale, cfg.sigma_px)
-    offset = noise * sigma[:, None]
-    noisy = uv + offset
+    if oks is not None:  # the sequence's correlated draw replaces this frame's own
+        noise, source, scale = oks
+        base = cfg.oks_scale * OKS_SIGMAS_BODY25 * scale
+        origin = uv[source]
+    else:
+        base, origin = np.full(_NUM_KP, cfg.sigma_px), uv
+    sigma = np.where(occluded, base * cfg.occluded_sigma_scale, base)
+    noisy = origin + noise * sigma[:, None]
     lo, hi = cfg.confidence
-    if cfg.sigma_px > 0:
+    if (base > 0).any():
         conf = hi - (hi - lo) * np.minimum(1.0, np.linalg.norm(noise, axis=1) / 3.0)
     else:
         conf = np.full(_NUM_KP, hi)

@@ -45,7 +45,8 @@ _MATERIAL_FIELDS = {"sofa": {"seat_material": "seat_foam", "back_material": "bac
                     "bed": {"material": "mattress"}, "stool": {"material": "stool_foam"},
                     "beanbag": {"material": "beanbag"}}
 PREVIEW_DIR = "previews"
-_STREAMS = ("scene", "body", "motion", "physics", "camera", "appearance", "occlusion", "detector")
+# New streams go last: SeedSequence children are fixed by index, so the others do not change.
+_STREAMS = ("scene", "body", "motion", "physics", "camera", "appearance", "occlusion", "detector", "oks")
 
 
 @dataclass(frozen=True)
@@ -310,7 +311,7 @@ def _attempt_sequence(cfg: GeneratorConfig, plan: SequencePlan, model, attempt: 
     import numpy as np
 
     from mcd.io.structures import FrameInputs, Sequence
-    from synth.detectors import degrade_mask, detect_keypoints
+    from synth.detectors import degrade_mask, detect_keypoints, oks_noise_process, person_scale
     from synth.motion import MotionAnchor, make_motion
     from synth.appearance import sample_appearance
 
@@ -340,10 +341,18 @@ def _attempt_sequence(cfg: GeneratorConfig, plan: SequencePlan, model, attempt: 
         renderer = seq_renderer(camera)
         occluder = _place_occluder(cfg, renderer, camera, gt, rng["occlusion"])
         frames, fractions, det_meta = [], [], {"swapped": [], "occluded": [], "dropped": []}
+        kc = cfg.keypoints
+        oks = (oks_noise_process(T, cfg.motion.fps, kc.oks_outliers, kc.oks_correlation_s, rng["oks"])
+               if kc.noise_model == "oks" else None)
+        if oks is not None:
+            det_meta["outliers"] = []
         for t in range(T):
             rf = renderer.render(gt.vertices[t], gt.scene_vertices[t])
             fractions.append(occluder.achieved(t, rf, gt, camera))
-            det = detect_keypoints(kp3d[t], camera, rf.depth_nonperson, cfg.keypoints, rng["detector"])
+            frame_oks = None if oks is None else (oks.unit[t], oks.source[t], person_scale(rf.person_mask))
+            det = detect_keypoints(kp3d[t], camera, rf.depth_nonperson, kc, rng["detector"], frame_oks)
+            if oks is not None:
+                det_meta["outliers"].append(np.flatnonzero(oks.outlier[t]).tolist())
             mask = degrade_mask(rf.person_mask, cfg.mask, rng["detector"])
             frames.append(FrameInputs(rgb=rf.rgb, depth=rf.depth, person_mask=mask,
                                       occluder_mask=rf.occluder_mask, keypoints=det.keypoints))

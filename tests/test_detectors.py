@@ -13,7 +13,9 @@ from mcd.camera import intrinsics_from_fov, project_points, world_to_camera_poin
 from mcd.io.openpose import read_openpose_json, validate_keypoints, write_openpose_json
 from mcd.io.structures import CameraInfo, SceneMesh
 from synth.config import KeypointConfig, MaskConfig, RenderConfig
-from synth.detectors import degrade_mask, detect_keypoints, keypoint_occlusion
+from synth.detectors import (
+    OKS_SIGMAS_BODY25, degrade_mask, detect_keypoints, keypoint_occlusion, oks_noise_process, person_scale,
+)
 from synth.occlusion import body_occlusion_fraction, plan_occluder, points_occlusion_fraction
 from synth.appearance import sample_appearance
 from synth.cameras import look_at_world_to_camera
@@ -46,6 +48,38 @@ def test_noise_sigma_and_zero_mean():
     err = np.stack([d.keypoints[:, :2] - d.projected for d in dets]).reshape(-1, 2)
     assert np.abs(err.mean(0)).max() < 0.1
     np.testing.assert_allclose(err.std(0), 3.0, rtol=0.04)
+
+
+def test_oks_noise_sigma_follows_the_oks_factors_and_the_person_scale():
+    cfg = _clean(noise_model="oks", oks_scale=0.5)
+    T, scale = 3000, 180.0
+    oks = oks_noise_process(T, 30.0, outliers=0.0, correlation_s=0.0, rng=np.random.default_rng(1))
+    kp = _keypoints(np.random.default_rng(99))
+    rng = np.random.default_rng(0)
+    dets = [detect_keypoints(kp, CAM, None, cfg, rng, (oks.unit[t], oks.source[t], scale)) for t in range(T)]
+    err = np.stack([d.keypoints[:, :2] - d.projected for d in dets])  # (T, K, 2)
+    sigma = err.std(axis=(0, 2))
+    np.testing.assert_allclose(sigma / scale, 0.5 * OKS_SIGMAS_BODY25, rtol=0.05)  # per joint, as COCO's ratios
+    with pytest.raises(ValueError, match="oks: expected this frame's OKS noise exactly when"):
+        detect_keypoints(kp, CAM, None, cfg, rng)
+
+
+def test_oks_noise_outlier_share_and_time_correlation():
+    fps, tau, share = 30.0, 0.3, 0.04
+    oks = oks_noise_process(4000, fps, outliers=share, correlation_s=tau, rng=np.random.default_rng(2))
+    assert abs(oks.outlier.mean() - share) < 0.01  # within 1 percentage point
+    own = np.arange(25)
+    flips = np.asarray(BODY25_FLIP)
+    sided = flips != own
+    swaps = (oks.source == flips[None]) & oks.outlier & sided[None]
+    assert abs(swaps.sum() / (oks.outlier & sided[None]).sum() - 0.5) < 0.05  # half of the sided ones swap
+    u = oks.unit
+    np.testing.assert_allclose(u.std(axis=0), 1.0, atol=0.12)  # unit variance in every frame's marginal
+    lag1 = (u[1:] * u[:-1]).mean() / (u * u).mean()
+    assert lag1 == pytest.approx(np.exp(-1.0 / (fps * tau)), abs=0.02)
+    again = oks_noise_process(4000, fps, outliers=share, correlation_s=tau, rng=np.random.default_rng(2))
+    np.testing.assert_array_equal(again.unit, oks.unit)
+    assert person_scale(np.ones((20, 5), bool)) == pytest.approx(10.0)
 
 
 def test_noise_free_detection_is_the_projection():

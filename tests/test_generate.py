@@ -233,3 +233,21 @@ def test_young_scale_multiplies_every_soft_modulus_and_nothing_else():
         for name, m in base.items():
             assert soft[name].young == pytest.approx(0.5 * m.young, rel=1e-12)
             assert (soft[name].poisson, soft[name].density) == (m.poisson, m.density)
+
+
+@pytest.mark.slow
+def test_oks_keypoint_noise_changes_only_the_keypoints(tmp_path):
+    from mcd.io.dataset import read_sequence
+
+    pixel = generate(_tiny(), tmp_path / "pixel", progress=False, limit=1)
+    cfg = _tiny()
+    cfg = dataclasses.replace(cfg, keypoints=dataclasses.replace(cfg.keypoints, noise_model="oks", oks_outliers=0.2))
+    oks = generate(cfg, tmp_path / "oks", progress=False, limit=1)
+    name = pixel.written[0]
+    assert oks.written == [name]
+    a, b = _digest(tmp_path / "pixel" / name), _digest(tmp_path / "oks" / name)
+    changed = {k for k in a if a[k] != b.get(k)}
+    # The same scene, body, physics, camera and images: only detections (and their record) differ.
+    assert changed and all(k.endswith("_keypoints.json") or k == "sequence.json" for k in changed)
+    seq = read_sequence(tmp_path / "oks" / name)
+    assert len(seq.meta["generator"]["detector"]["outliers"]) == seq.num_frames

@@ -17,8 +17,8 @@ from synth.config import GeneratorConfig
 from tests.fixtures import seated_sequence
 from validation.cli import main
 from validation.stress import (
-    AXES, check_levels, data_overrides, level_fit_config, occlusion_overrides, perturb_keypoints, perturb_sequence,
-    perturb_start_params, run_stress, sequence_rng, stage1_start_perturbation,
+    AXES, check_levels, data_overrides, level_fit_config, occlusion_overrides, perturb_keypoints,
+    perturb_keypoints_oks, perturb_sequence, perturb_start_params, run_stress, sequence_rng, stage1_start_perturbation,
 )
 
 
@@ -33,6 +33,28 @@ def test_keypoint_noise_has_the_requested_sigma_and_leaves_missing_points_alone(
     np.testing.assert_array_equal(out[:, 3], kp[:, 3])
     np.testing.assert_array_equal(out[..., 2], kp[..., 2])
     np.testing.assert_array_equal(perturb_keypoints(kp, 0.0, (640, 480), rng), kp)
+
+
+def test_oks_keypoint_noise_scales_with_the_person_and_the_joint():
+    from synth.detectors import OKS_SIGMAS_BODY25
+
+    kp = np.zeros((3000, 25, 3), np.float32)
+    kp[..., 0], kp[..., 1], kp[..., 2] = 320.0, 240.0, 0.8
+    kp[:, 3, 2] = 0.0  # missing stays missing
+    scales = np.where(np.arange(3000) % 2 == 0, 100.0, 200.0)
+    out = perturb_keypoints_oks(kp, scales, 0.5, 30.0, (640, 480), np.random.default_rng(0))
+    d = out[..., :2] - kp[..., :2]
+    np.testing.assert_array_equal(out[:, 3], kp[:, 3])
+    moved = np.abs(d).max(-1) > 0
+    assert moved[:, [0, 1, 2, 4]].all()
+    for parity, s in ((0, 100.0), (1, 200.0)):  # robust sigma (outliers land at the same place here)
+        mad = np.median(np.abs(d[parity::2]), axis=(0, 2)) / 0.6745
+        keep = np.arange(25) != 3
+        np.testing.assert_allclose(mad[keep] / s, 0.5 * OKS_SIGMAS_BODY25[keep], rtol=0.08)
+    np.testing.assert_array_equal(perturb_keypoints_oks(kp, scales, 0.0, 30.0, (640, 480),
+                                                        np.random.default_rng(0)), kp)
+    with pytest.raises(ValueError, match=r"scales: expected \(3000,\) finite person scales"):
+        perturb_keypoints_oks(kp, scales[:5], 0.5, 30.0, (640, 480), np.random.default_rng(0))
 
 
 def test_keypoints_pushed_out_of_the_image_become_missing():
@@ -109,6 +131,7 @@ def test_levels_configs_and_overrides():
     with pytest.raises(ValueError, match="axis stiffness: expected a positive"):
         data_overrides("stiffness", {}, 0.0)
     assert set(AXES) == {"occlusion", "stiffness", "init_rotation", "init_translation", "keypoint_noise",
+                         "keypoint_noise_oks",
                          "mask_noise", "contact_noise"}
     a, b = sequence_rng(0, "x", "s").random(3), sequence_rng(0, "x", "s").random(3)
     np.testing.assert_array_equal(a, b)

@@ -4,6 +4,7 @@
 
     mcd bench --preset quick --out out/bench                 # all registered methods
     mcd bench --data DIR --methods smplifyx mcd_full --out out/bench
+    mcd bench --methods smplifyx my_pkg.module:fit --out out/bench   # a plug-in beside a built-in (docs/methods.md)
     mcd bench --preset standard --config bench.yaml --seed 3 --out out/std
 
 ``--config`` is a YAML/JSON file with up to two sections, each optional::
@@ -32,7 +33,7 @@ from pathlib import Path
 from mcd.config import DictConfig, config_from_dict, config_to_dict, load_config_file
 from mcd.io import package_versions
 from mcd.io._files import write_json
-from mcd.pipeline import METHODS, FitConfig
+from mcd.pipeline import FitConfig, resolve_methods
 from validation.evaluate import evaluate
 from validation.fit import fit_dataset, iter_sequence_dirs, load_sequence
 from validation.report import choose_frame, load_method_results, write_report
@@ -84,16 +85,6 @@ def load_bench_config(path: str | Path | None, seed: int | None = None) -> Bench
     return BenchConfig(generator=gen, fit=config_from_dict(FitConfig, fit), seed=seed)
 
 
-def resolve_methods(methods: list[str] | None) -> list[str]:
-    """The requested methods (default: every registered one), checked against ``METHODS``."""
-    if not methods:
-        return list(METHODS)
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ValueError(f"methods: {unknown} not registered; expected any of {sorted(METHODS)}")
-    return list(dict.fromkeys(methods))
-
-
 def generate_data(preset: str, overrides: dict, out: Path, seed: int | None = None,
                   progress: bool = True) -> tuple[Path, dict]:
     """Generate (or resume) ``preset`` with ``overrides`` (and ``seed``) into ``out``; return (out, resolved
@@ -129,7 +120,8 @@ def run_bench(out: str | Path, preset: str | None = "quick", config: str | Path 
     """Run the benchmark (module docstring) and return what it wrote.
 
     preset: generator preset, used when ``data`` is None. config: bench config file. seed: both seeds.
-    data: an existing dataset folder instead of generating one. methods: default all registered.
+    data: an existing dataset folder instead of generating one. methods: built-in or plug-in names
+    (``mcd.pipeline.resolve_methods``), default every built-in method.
     """
     out = Path(out)
     bench_cfg = load_bench_config(config, seed)

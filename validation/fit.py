@@ -13,7 +13,7 @@ from mcd.io import Sequence, list_results, package_versions, results_complete, w
 from mcd.io.results import degraded_reasons
 from mcd.io._files import read_json, write_json
 from mcd.io.prox import ProxRecordingConfig, is_prox_recording, read_prox_recording
-from mcd.pipeline import FitConfig, fit_sequence
+from mcd.pipeline import FitConfig, fit_sequence, resolve_method
 
 
 def iter_sequence_dirs(data: Path) -> list[Path]:
@@ -95,8 +95,10 @@ def fit_dataset(data: Path, method: str, out: Path, cfg: FitConfig, progress: bo
     When more than DEGRADED_SHARE_WARN of the frames fitted now failed or fell back (flags of
     ``mcd.io.results.DEGRADED_FLAGS``) a warning with the counts per reason goes to stderr; with
     ``strict`` that is a StrictRefusal (the results are written all the same). prox: how a PROX-style
-    recording is read (recorded in run.json; a resume must read it alike).
+    recording is read (recorded in run.json; a resume must read it alike). method: a built-in method or a
+    plug-in (``mcd.pipeline.resolve_method``), loaded before anything is written.
     """
+    resolve_method(method)
     run = {"method": method, "config": config_to_dict(cfg), "seed": cfg.seed}
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: --out is a file; expected a results folder (new, or written by mcd fit)")

@@ -1,5 +1,6 @@
-"""Evaluation metrics of the paper (section 4) and the extras only synthetic ground truth allows
-(scene deformation error, contact precision and recall, scene-hit error).
+"""Evaluation metrics of the paper (section 4), the extras only synthetic ground truth allows
+(scene deformation error, contact precision and recall, scene-hit error), and the point-to-surface
+distance that replaces V2V between bodies of different topologies (external results).
 
 Inputs in metres (NumPy or torch; torch is detached), outputs in millimetres.
 Shapes: T frames, J joints, V body vertices, N scene vertices, F faces.
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mcd.geometry import InsideIndex, similarity_procrustes
+from mcd.geometry import InsideIndex, SurfaceIndex, similarity_procrustes
 
 __all__ = [
     "PointError",
@@ -20,6 +21,8 @@ __all__ = [
     "v2v",
     "pa_pje",
     "pa_v2v",
+    "SurfaceError",
+    "point_to_surface_v2v",
     "PoseMetrics",
     "pose_metrics",
     "NonCollision",
@@ -102,6 +105,60 @@ def pa_pje(pred_joints, gt_joints) -> PointError:
 def pa_v2v(pred_vertices, gt_vertices) -> PointError:
     """V2V after per-frame similarity Procrustes (p.V2V of the paper). (T, V, 3) each."""
     return point_error(pred_vertices, gt_vertices, procrustes=True)
+
+
+@dataclass
+class SurfaceError:
+    """Symmetric point-to-surface distance between two meshes per frame, mm.
+
+    mean_mm: mean over frames of per_frame_mm; per_frame_mm: (T,) the mean of pred_to_gt_mm and
+    gt_to_pred_mm; pred_to_gt_mm: (T,) mean distance of the predicted vertices to the ground-truth
+    surface; gt_to_pred_mm: (T,) mean distance of the ground-truth vertices to the predicted surface.
+    """
+
+    mean_mm: float
+    per_frame_mm: np.ndarray
+    pred_to_gt_mm: np.ndarray
+    gt_to_pred_mm: np.ndarray
+
+
+def _mesh_frames(vertices, faces, name: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """T (vertices (V_t, 3), faces (F_t, 3)) pairs from (T, V, 3) / (V, 3) vertices with shared (F, 3)
+    faces, or from lists of T per-frame arrays (a topology that changes from frame to frame)."""
+    per_frame = isinstance(vertices, (list, tuple))
+    verts = [_np(v, f"{name}_vertices[{t}]") for t, v in enumerate(vertices)] if per_frame else list(
+        _frames_of_points(vertices, f"{name}_vertices"))
+    faces_t = list(faces) if isinstance(faces, (list, tuple)) else [faces] * len(verts)
+    if len(faces_t) != len(verts):
+        raise ValueError(f"{name}_faces: expected one (F, 3) array per frame ({len(verts)}), got {len(faces_t)}")
+    out = []
+    for t, (v, f) in enumerate(zip(verts, faces_t)):
+        f = np.asarray(f)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or not len(f):
+            raise ValueError(f"{name} mesh of frame {t}: expected vertices (V, 3) and at least one face (F, 3), "
+                             f"got {v.shape} and {f.shape}")
+        out.append((v, f))
+    return out
+
+
+def point_to_surface_v2v(pred_vertices, pred_faces, gt_vertices, gt_faces) -> SurfaceError:
+    """V2V without a vertex correspondence: per frame, the mean of (the predicted vertices' mean distance
+    to the ground-truth surface) and (the ground-truth vertices' mean distance to the predicted surface), mm.
+
+    Zero for any tessellation of the same surface; a plane shifted along its normal by d gives d. Symmetric,
+    so a partial body (a missing limb) is not scored as perfect.
+    pred_vertices: (T, V, 3) or (V, 3), or a list of T (V_t, 3) arrays; pred_faces: (F, 3), or a list of
+    T (F_t, 3) arrays; the same for gt_vertices, gt_faces. Closest points: Open3D's BVH
+    (mcd.geometry.SurfaceIndex, float32: sub-micrometre at room scale).
+    """
+    pred, gt = _mesh_frames(pred_vertices, pred_faces, "pred"), _mesh_frames(gt_vertices, gt_faces, "gt")
+    if len(pred) != len(gt):
+        raise ValueError(f"pred_vertices: expected the ground truth's {len(gt)} frames, got {len(pred)}")
+    to_gt = np.array([SurfaceIndex(gv, gf).closest(pv).distances.mean() for (pv, _), (gv, gf) in zip(pred, gt)])
+    to_pred = np.array([SurfaceIndex(pv, pf).closest(gv).distances.mean() for (pv, pf), (gv, _) in zip(pred, gt)])
+    per_frame = 0.5 * (to_gt + to_pred) * M_TO_MM
+    return SurfaceError(mean_mm=float(per_frame.mean()), per_frame_mm=per_frame, pred_to_gt_mm=to_gt * M_TO_MM,
+                        gt_to_pred_mm=to_pred * M_TO_MM)
 
 
 @dataclass

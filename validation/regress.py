@@ -4,6 +4,7 @@
 
     mcd regress                 # generate quick (cached), fit the methods, evaluate, compare; exit 1 if worse
     mcd regress --update        # rewrite the baseline file from this run (commit it on purpose)
+    mcd regress --method my_pkg.module:fit --baseline my_baseline.json   # a plug-in (docs/ci.md)
 
 The baseline file holds, per method and metric, the value of the run it was made from, a tolerance
 and a direction::
@@ -35,7 +36,7 @@ from pathlib import Path
 from mcd.config import config_from_dict, config_to_dict, load_config_file
 from mcd.io import package_versions
 from mcd.io._files import read_json, write_json
-from mcd.pipeline import METHODS, FitConfig
+from mcd.pipeline import FitConfig, resolve_methods
 from mcd.tolerances import REGRESS_ABS_TOL_MM, REGRESS_ABS_TOL_PCT, REGRESS_ABS_TOL_RATE, REGRESS_REL_TOL
 from validation.evaluate import evaluate
 
@@ -260,7 +261,8 @@ def run_regress(baseline_path: str | Path = DEFAULT_BASELINE, update: bool = Fal
     """Fit, evaluate and compare with (or, ``update``, rewrite) the baseline file.
 
     data: a dataset folder instead of the cached ``quick`` preset (the preset's seed is the
-    baseline's, 0 for a new file). methods: default every registered method. config: FitConfig
+    baseline's, 0 for a new file). methods: built-in or plug-in names (``mcd.pipeline.resolve_methods``),
+    default every built-in method. config: FitConfig
     overrides file. out: keep the results there (default: a temporary folder, removed after).
     """
     from validation.fit import fit_dataset
@@ -269,10 +271,7 @@ def run_regress(baseline_path: str | Path = DEFAULT_BASELINE, update: bool = Fal
     baseline = None if update else load_baseline(baseline_path)
     seed = int(baseline.get("seed") or 0) if baseline else 0
     cfg = _fit_config(config)
-    method_list = list(methods) if methods else list(METHODS)
-    unknown = [m for m in method_list if m not in METHODS]
-    if unknown:
-        raise ValueError(f"methods: {unknown} not registered; expected any of {sorted(METHODS)}")
+    method_list = resolve_methods(methods)
     cache = Path(cache_dir) if cache_dir else default_cache_dir()
     generator_cfg = None
     if data is None:

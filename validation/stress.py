@@ -17,6 +17,10 @@ Axes (level unit in brackets):
 * ``init_translation`` [m]: the Stage-1 start moved by this distance in one random direction per sequence.
 * ``keypoint_noise`` [px]: Gaussian noise of this sigma added to each detected keypoint coordinate;
   keypoints pushed out of the image become missing (a detector reports none there).
+* ``keypoint_noise_oks`` [x]: the OKS detector-noise model (docs/detectors.md) with this ``oks_scale``
+  added to the detections: per-joint sigma level x COCO's OKS sigma x the person's image scale (from
+  its mask), correlated over time, with the generator's default share of outliers (wrong limb,
+  swapped side).
 * ``mask_noise`` [px]: the person masks degraded by :func:`synth.detectors.degrade_mask` with
   erosion/dilation up to the level, boundary noise of the level's amplitude and up to level/2 holes.
 * ``contact_noise`` [rate]: the noisy-oracle body-contact estimator flipping each label with this
@@ -29,6 +33,8 @@ The Stage-1 start is perturbed by :func:`stage1_start_perturbation`, a stand-in 
 hook: it wraps ``mcd.pipeline.fit_stage1`` for the duration of one fit. Proposed hook:
 ``FitConfig.init_perturbation = InitPerturbation(rotation_deg, translation_m, seed)`` applied by
 ``mcd.pipeline._stage1`` with :func:`perturb_start_params` (then moved to ``mcd.stages``).
+A plug-in method (docs/methods.md) sees the perturbed data and inputs of every axis but the two
+``init_*`` ones, which move only the pipeline's own Stage-1 start.
 
 Writes ``OUT/stress_<axis>.json`` (per method and level: every evaluate metric, failures) and
 ``OUT/stress_<axis>.png`` (PJE and non-collision against the level). A failing fit or evaluation is
@@ -59,8 +65,8 @@ from mcd.body import BodyParams
 from mcd.config import config_to_dict, merge_config
 from mcd.io import FrameInputs, LazyFrames, Sequence, package_versions, write_results
 from mcd.io._files import atomic_write_bytes, write_json
-from mcd.pipeline import FitConfig, fit_sequence
-from validation.bench import generate_data, load_bench_config, resolve_methods
+from mcd.pipeline import FitConfig, fit_sequence, resolve_methods
+from validation.bench import generate_data, load_bench_config
 from validation.evaluate import METRIC_KEYS, evaluate
 from validation.fit import iter_sequence_dirs, load_sequence
 from validation.report import display_name, method_color, ordered_methods
@@ -84,6 +90,7 @@ AXES: dict[str, Axis] = {a.name: a for a in (
     Axis("init_rotation", "deg", "start", (0.0, 15.0, 30.0, 60.0), 180.0),
     Axis("init_translation", "m", "start", (0.0, 0.1, 0.25, 0.5), 10.0),
     Axis("keypoint_noise", "px", "inputs", (0.0, 2.0, 5.0, 10.0), 1000.0),
+    Axis("keypoint_noise_oks", "x COCO's OKS sigmas", "inputs", (0.0, 0.25, 0.5, 1.0), 20.0),
     Axis("mask_noise", "px", "inputs", (0.0, 2.0, 5.0, 10.0), 50.0),
     Axis("contact_noise", "label flip rate", "config", (0.0, 0.05, 0.1, 0.2), 1.0),
 )}
@@ -135,14 +142,57 @@ def perturb_keypoints(keypoints: np.ndarray, sigma_px: float, image_size: tuple[
 
     Keypoints pushed outside the image [-0.5, W - 0.5] x [-0.5, H - 0.5] get confidence 0 (missing).
     """
-    kp = np.array(keypoints, dtype=np.float32, copy=True)
-    if kp.ndim != 3 or kp.shape[1:] != (25, 3):
-        raise ValueError(f"keypoints: expected (T, 25, 3) BODY_25, got {kp.shape}")
+    kp = _check_keypoints(keypoints)
     if not sigma_px >= 0:
         raise ValueError(f"sigma_px: expected >= 0, got {sigma_px}")
     noise = rng.standard_normal(kp[..., :2].shape).astype(np.float32)
     detected = kp[..., 2] > 0
     kp[..., :2] += np.where(detected[..., None], sigma_px * noise, 0.0).astype(np.float32)
+    return _drop_outside(kp, image_size)
+
+
+def perturb_keypoints_oks(keypoints: np.ndarray, scales: np.ndarray, oks_scale: float, fps: float,
+                          image_size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """(T, 25, 3) detections moved by the OKS noise model (``synth.detectors.oks_noise_process``).
+
+    scales: (T,) the person's image scale per frame (px, ``person_scale`` of its mask). A detected
+    keypoint moves to the detected position of its source (itself, or for an outlier a wrong limb
+    or its other side's joint, when that one is detected) plus ``oks_scale`` x its OKS sigma x the
+    scale times the unit noise. Outlier share and correlation time: the generator's defaults.
+    oks_scale 0 leaves the detections as they are (the axis' reference level, outliers included).
+    """
+    from synth.config import KeypointConfig
+    from synth.detectors import OKS_SIGMAS_BODY25, oks_noise_process
+
+    kp = _check_keypoints(keypoints)
+    T = len(kp)
+    s = np.asarray(scales, np.float64)
+    if s.shape != (T,) or not np.isfinite(s).all() or (s < 0).any():
+        raise ValueError(f"scales: expected ({T},) finite person scales >= 0 (px), got shape {s.shape}")
+    if not oks_scale >= 0:
+        raise ValueError(f"oks_scale: expected >= 0, got {oks_scale}")
+    if oks_scale == 0:
+        return kp
+    defaults = KeypointConfig()
+    oks = oks_noise_process(T, fps, defaults.oks_outliers, defaults.oks_correlation_s, rng)
+    detected = kp[..., 2] > 0
+    frames = np.arange(T)[:, None]
+    source = np.where(detected[frames, oks.source], oks.source, np.arange(25))  # an undetected source: itself
+    sigma = oks_scale * OKS_SIGMAS_BODY25[None] * s[:, None]
+    moved = kp[frames, source, :2] + oks.unit * sigma[..., None]
+    kp[..., :2] = np.where(detected[..., None], moved, kp[..., :2]).astype(np.float32)
+    return _drop_outside(kp, image_size)
+
+
+def _check_keypoints(keypoints: np.ndarray) -> np.ndarray:
+    kp = np.array(keypoints, dtype=np.float32, copy=True)
+    if kp.ndim != 3 or kp.shape[1:] != (25, 3):
+        raise ValueError(f"keypoints: expected (T, 25, 3) BODY_25, got {kp.shape}")
+    return kp
+
+
+def _drop_outside(kp: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """Keypoints pushed outside the image [-0.5, W - 0.5] x [-0.5, H - 0.5] get confidence 0 (missing)."""
     W, H = image_size
     outside = (kp[..., 0] < -0.5) | (kp[..., 0] > W - 0.5) | (kp[..., 1] < -0.5) | (kp[..., 1] > H - 0.5)
     kp[..., 2] = np.where(outside, 0.0, kp[..., 2])
@@ -162,19 +212,25 @@ def mask_noise_config(level_px: float):
 
 
 def perturb_sequence(seq: Sequence, axis: str, level: float, seed: int) -> Sequence:
-    """A copy of ``seq`` whose detections (keypoint_noise) or person masks (mask_noise) are perturbed.
+    """A copy of ``seq`` whose detections (keypoint_noise, keypoint_noise_oks) or person masks
+    (mask_noise) are perturbed.
 
     The frames stay lazy: each is read and perturbed on access, a mask from its own random stream
     (seed, axis, sequence, frame), so the result does not depend on the access order.
     """
-    from synth.detectors import degrade_mask
+    from synth.detectors import degrade_mask, person_scale
 
-    if axis not in ("keypoint_noise", "mask_noise"):
-        raise ValueError(f"axis: expected keypoint_noise or mask_noise, got {axis!r}")
+    if axis not in ("keypoint_noise", "keypoint_noise_oks", "mask_noise"):
+        raise ValueError(f"axis: expected keypoint_noise, keypoint_noise_oks or mask_noise, got {axis!r}")
     frames = seq.frames
-    if axis == "keypoint_noise":
-        kp = perturb_keypoints(seq.keypoints_array(), level, (int(seq.camera.width), int(seq.camera.height)),
-                               sequence_rng(seed, axis, seq.name))
+    size = (int(seq.camera.width), int(seq.camera.height))
+    if axis.startswith("keypoint_noise"):
+        rng = sequence_rng(seed, axis, seq.name)
+        if axis == "keypoint_noise":
+            kp = perturb_keypoints(seq.keypoints_array(), level, size, rng)
+        else:
+            scales = np.array([person_scale(f.person_mask) for f in frames])
+            kp = perturb_keypoints_oks(seq.keypoints_array(), scales, level, float(seq.fps), size, rng)
 
         def load(t: int) -> FrameInputs:
             return dataclasses.replace(frames[t], keypoints=kp[t])

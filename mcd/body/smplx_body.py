@@ -27,7 +27,8 @@ SMPLX_JOINTS = (
 _BODY25_FROM_SMPLX = (55, 12, 17, 19, 21, 16, 18, 20, 0, 2, 5, 8, 1, 4, 7,
                       56, 57, 58, 59, 60, 61, 62, 63, 64, 65)
 
-_MAIN_FROM_SMPLX = {
+#: Joint of the SMPL-X skeleton for each of the main joints (``mcd.body.MAIN_JOINTS``); "spine" is spine2.
+MAIN_FROM_SMPLX = {
     "pelvis": 0, "hip_left": 1, "hip_right": 2, "knee_left": 4, "knee_right": 5,
     "ankle_left": 7, "ankle_right": 8, "foot_left": 10, "foot_right": 11, "spine": 6,
     "neck": 12, "head": 15, "collar_left": 13, "collar_right": 14, "shoulder_left": 16,
@@ -79,7 +80,7 @@ class SMPLXBody(BodyModel):
         self.pose_joint_names = list(SMPLX_JOINTS[1:22])
         self.register_buffer("_dtype_probe", torch.zeros(1, dtype=dtype))
         self.register_buffer("faces", torch.as_tensor(self.smplx.faces.astype(np.int64)), persistent=False)
-        self.main_joint_index = [_MAIN_FROM_SMPLX[n] for n in MAIN_JOINTS]
+        self.main_joint_index = [MAIN_FROM_SMPLX[n] for n in MAIN_JOINTS]
 
         with torch.no_grad():
             rest_out = self.smplx()

@@ -205,11 +205,13 @@ def scan_parts(vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> n
     return connected_components(adj, directed=False)[1][merged].astype(np.int32)
 
 
-def _load_mesh(path: Path, what: str):
+def load_mesh_file(path: Path, what: str):
+    """A triangle mesh file (PLY/OBJ, vertex order kept) read with trimesh; DatasetFormatError naming
+    the file and ``what`` it should be when it is missing or unreadable."""
     import trimesh
 
     if not path.is_file():
-        raise DatasetFormatError(path, WHOLE_FILE, f"an existing {what} (.ply)", "no such file")
+        raise DatasetFormatError(path, WHOLE_FILE, f"an existing {what} file (PLY or OBJ)", "no such file")
     try:
         return trimesh.load(path, process=False, force="mesh")
     except Exception as e:  # trimesh raises many types for malformed files
@@ -225,7 +227,7 @@ def read_proxe_labels(path: Path, vertices: np.ndarray) -> tuple[np.ndarray, lis
     """
     from scipy.spatial import cKDTree
 
-    mesh = _load_mesh(path, "semantics mesh")
+    mesh = load_mesh_file(path, "semantics mesh")
     if getattr(mesh.visual, "kind", None) != "vertex":
         raise DatasetFormatError(path, "vertex colors", "per-vertex colours (red = mpcat40 index x 5)", "none")
     red = np.asarray(mesh.visual.vertex_colors)[:, 0].astype(np.int64)
@@ -268,7 +270,7 @@ def read_prox_scene(
     """
     from mcd.stages.deformable import LabelSegmenter
 
-    mesh = _load_mesh(ply_path, "scene mesh")
+    mesh = load_mesh_file(ply_path, "scene mesh")
     vertices = np.asarray(mesh.vertices, np.float64)
     faces = np.asarray(mesh.faces, np.int64).reshape(-1, 3)
     if len(vertices) == 0 or len(faces) == 0:

@@ -6,8 +6,8 @@ import sys
 from pathlib import Path
 
 import validation.bench
-from mcd.pipeline import METHODS
 from validation.bench import run_bench
+from validation.cli.fit import METHOD_HELP
 from validation.evaluate import format_table
 
 
@@ -18,7 +18,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, help="YAML/JSON with optional 'generator' and 'fit' sections")
     p.add_argument("--seed", type=int, help="seed of the generator and the methods")
     p.add_argument("--data", type=Path, help="use this dataset instead of generating one")
-    p.add_argument("--methods", nargs="+", help=f"methods to run (default: all registered: {', '.join(METHODS)})")
+    p.add_argument("--methods", "--method", nargs="+", dest="methods",
+                   help=f"methods to run, each {METHOD_HELP} (default: every built-in method)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=run)

@@ -7,14 +7,19 @@ from pathlib import Path
 
 from mcd.config import config_from_dict, load_config_file
 from mcd.io.prox import ProxRecordingConfig
+from mcd.methods import ENTRY_POINT_GROUP
 from mcd.pipeline import METHODS, FitConfig
 from validation.fit import StrictRefusal, fit_dataset
+
+#: What --method / --methods take, for every command's help.
+METHOD_HELP = (f"a built-in method ({', '.join(METHODS)}), a plug-in 'package.module:function' or the name of an "
+               f"entry point of group {ENTRY_POINT_GROUP} (docs/methods.md)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fit", help="run a method on a dataset or a PROX-style recording")
     p.add_argument("data", type=Path, help="dataset folder, sequence folder or PROX-style recording folder")
-    p.add_argument("--method", required=True, choices=sorted(METHODS))
+    p.add_argument("--method", required=True, help=METHOD_HELP)
     p.add_argument("--out", type=Path, required=True, help="results folder")
     p.add_argument("--config", type=Path, help="YAML/JSON overrides of the FitConfig")
     p.add_argument("--seed", type=int, help="overrides config.seed")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import validation.regress
 from mcd.tolerances import REGRESS_REL_TOL
+from validation.cli.fit import METHOD_HELP
 from validation.evaluate import format_table
 from validation.regress import DEFAULT_BASELINE, format_diff, run_regress
 
@@ -17,7 +18,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--update", action="store_true", help="rewrite the baseline file from this run")
     p.add_argument("--baseline", type=Path, default=DEFAULT_BASELINE, help="baseline file (default: %(default)s)")
     p.add_argument("--data", type=Path, help="dataset folder instead of the cached quick preset")
-    p.add_argument("--methods", nargs="+", help="methods to fit (default: all registered)")
+    p.add_argument("--methods", "--method", nargs="+", dest="methods",
+                   help=f"methods to fit, each {METHOD_HELP} (default: every built-in method)")
     p.add_argument("--config", type=Path, help="YAML/JSON FitConfig overrides")
     p.add_argument("--cache", type=Path, help="cache folder of the generated data (default: $MCD_CACHE_DIR or "
                                               "~/.cache/mocapdeform, + /regress)")

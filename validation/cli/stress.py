@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 import validation.stress
-from mcd.pipeline import METHODS
+from validation.cli.fit import METHOD_HELP
 from validation.report import ordered_methods
 from validation.stress import AXES, run_stress
 
@@ -19,7 +19,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="levels (default per axis: " + "; ".join(f"{a.name} {list(a.default_levels)}"
                                                                  for a in AXES.values()) + ")")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--methods", nargs="+", help=f"methods (default: all registered: {', '.join(METHODS)})")
+    p.add_argument("--methods", "--method", nargs="+", dest="methods",
+                   help=f"methods, each {METHOD_HELP} (default: every built-in method)")
     p.add_argument("--preset", default="quick", help="generator preset when no --data is given")
     p.add_argument("--data", type=Path, help="existing dataset (all axes but occlusion)")
     p.add_argument("--config", type=Path, help="YAML/JSON with optional 'generator' and 'fit' sections")
