@@ -119,7 +119,10 @@ def prepare_inputs(seq: Sequence, cfg: FitConfig) -> FitInputs:
     w2c = np.asarray(cam.world_to_camera, dtype=np.float64)
     masks = np.stack([np.asarray(f.person_mask, dtype=bool) for f in seq.frames])
     body_model = load_body_model(cfg.body.kind, "full", model_path=cfg.body.model_path)
-    gt_contacts = None if seq.gt is None else np.asarray(seq.gt.body_contact, dtype=bool)
+    # Ground-truth contacts (for the oracle estimators only) carry over between resolutions of one
+    # model; ground truth of another body model has no vertex map to the fitted one.
+    same_model = seq.gt is not None and seq.gt.body.model == body_model.name
+    gt_contacts = np.asarray(seq.gt.body_contact, dtype=bool) if same_model else None
     if gt_contacts is not None and gt_contacts.shape[1] != body_model.num_vertices:
         gt_contacts = transfer_vertex_labels(
             gt_contacts, model_for_vertex_count(seq.gt.body.model, gt_contacts.shape[1]), body_model)

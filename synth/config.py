@@ -65,16 +65,34 @@ class SceneConfig(DictConfig):
 @dataclass(frozen=True)
 class SubjectConfig(DictConfig):
     """The simulated person: body model and resolution, and the ranges of the Anny phenotypes
-    (each in [0, 1]) sampled per sequence."""
+    (each in [0, 1]) sampled per sequence.
 
-    model: Literal["anny"] = "anny"
+    model "smplx" (the user's licensed files) needs ``model_path``, the folder holding
+    ``SMPLX_<GENDER>.npz`` (or that file); ``smplx_gender`` picks the file, ``num_betas`` the
+    shape coefficients, each drawn uniformly from ``betas`` per sequence (the phenotype ranges
+    are then unused). SMPL-X has one resolution: ``resolution`` must stay "full".
+    """
+
+    model: Literal["anny", "smplx"] = "anny"
     resolution: Literal["full", "low"] = "full"
+    model_path: str | None = None
+    smplx_gender: Literal["neutral", "male", "female"] = "neutral"
+    num_betas: int = field(default=10, metadata=bounds(1, 300))
+    betas: Range = field(default=(-1.5, 1.5), metadata=span(-5.0, 5.0))
     gender: Range = field(default=(0.0, 1.0), metadata=span(0.0, 1.0))
     age: Range = field(default=(0.45, 0.9), metadata=span(0.0, 1.0))
     muscle: Range = field(default=(0.2, 0.8), metadata=span(0.0, 1.0))
     weight: Range = field(default=(0.2, 0.8), metadata=span(0.0, 1.0))
     height: Range = field(default=(0.2, 0.8), metadata=span(0.0, 1.0))
     proportions: Range = field(default=(0.3, 0.7), metadata=span(0.0, 1.0))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.model == "smplx" and not self.model_path:
+            raise self.field_error("model_path", "body.model 'smplx' needs the SMPL-X model folder "
+                                   "(holding SMPLX_<GENDER>.npz) or file")
+        if self.model == "smplx" and self.resolution != "full":
+            raise self.field_error("resolution", "SMPL-X has one resolution: expected 'full'")
 
 
 MOTIONS = ("sit_down", "seated_shift", "get_up", "lie_down")

@@ -106,8 +106,11 @@ def _build_scene(cfg: GeneratorConfig, plan: SequencePlan, rng):
 
 
 def _sample_shape(cfg: GeneratorConfig, model, rng):
+    """(S,) the person's shape: Anny phenotypes from their ranges, or SMPL-X betas from ``body.betas``."""
     import numpy as np
 
+    if cfg.body.model == "smplx":
+        return rng.uniform(*cfg.body.betas, size=model.shape_dim)
     ranges = {n: getattr(cfg.body, n) for n in ("gender", "age", "muscle", "weight", "height", "proportions")}
     names = list(model.shape_names)
     if set(names) != set(ranges):
@@ -446,11 +449,17 @@ _MODEL_CACHE: dict = {}
 
 
 def _model(cfg: GeneratorConfig):
+    """The body model of ``cfg.body`` (one per process and setting)."""
     from mcd.body import load_body_model
 
-    key = (cfg.body.model, cfg.body.resolution)
+    b = cfg.body
+    if b.model == "smplx":
+        kwargs = dict(model_path=b.model_path, gender=b.smplx_gender, num_betas=b.num_betas)
+    else:
+        kwargs = dict(resolution=b.resolution)
+    key = (b.model, *kwargs.values())
     if key not in _MODEL_CACHE:
-        _MODEL_CACHE[key] = load_body_model(cfg.body.model, resolution=cfg.body.resolution)
+        _MODEL_CACHE[key] = load_body_model(b.model, **kwargs)
     return _MODEL_CACHE[key]
 
 

@@ -2,9 +2,10 @@
 
 A motion is T frames of body parameters in the frame of a support surface (the *anchor
 frame*): origin at the support's rest centre (``SupportSurface.centre``), z up, y along
-``-facing`` and x along the body's left (``lateral``). The body model's canonical frame
-(facing -y, left at +x) is thus a person facing the way the furniture faces; the floor
-is the plane z = -surface_height. :func:`anchor_frame` maps the anchor frame to the world.
+``-facing`` and x along the body's left (``lateral``). Anny's canonical frame (facing -y,
+left at +x) is thus a person facing the way the furniture faces (SMPL-X's, y up and facing +z,
+is turned into it by the global orientation, :func:`posture_to_pose`); the floor is the plane
+z = -surface_height. :func:`anchor_frame` maps the anchor frame to the world.
 
 Every motion is a blend of a few key postures (:class:`Posture`, anatomical angles)
 driven by smooth timing curves, plus smooth joint-angle noise; the root is then placed
@@ -32,6 +33,7 @@ __all__ = [
     "Posture",
     "JOINT_LIMITS",
     "MOTIONS",
+    "SMPLX_JOINT_LIMITS",
     "anchor_frame",
     "make_motion",
     "sample_shape",
@@ -40,6 +42,7 @@ __all__ = [
     "seated_shift",
     "lie_down",
     "get_up",
+    "joint_limits",
 ]
 
 #: Phenotype ranges (gender, age, muscle, weight, height, proportions) of sampled adults;
@@ -56,17 +59,72 @@ JOINT_LIMITS: dict[str, float] = {
     **{f"upperarm01.{s}": np.radians(110) for s in "LR"},
     **{f"lowerarm01.{s}": np.radians(140) for s in "LR"},
 }
+#: JOINT_LIMITS for SMPL-X's joints (its three spine joints share Anny's five's range).
+SMPLX_JOINT_LIMITS: dict[str, float] = {
+    **{f"{s}_hip": np.radians(130) for s in ("left", "right")},
+    **{f"{s}_knee": np.radians(140) for s in ("left", "right")},
+    **{f"{s}_ankle": np.radians(45) for s in ("left", "right")},
+    **{f"spine{i}": np.radians(25) for i in range(1, 4)},
+    "neck": np.radians(40),
+    **{f"{s}_shoulder": np.radians(110) for s in ("left", "right")},
+    **{f"{s}_elbow": np.radians(140) for s in ("left", "right")},
+}
 #: Hinge joints: (axis, lowest allowed angle) of their flexion component (no hyper-extension).
 HINGES: dict[str, tuple[np.ndarray, float]] = {
     **{f"lowerleg01.{s}": (np.array([1.0, 0.0, 0.0]), np.radians(-5)) for s in "LR"},
 }
 
-_SPINE = ("spine05", "spine04", "spine03", "spine02", "spine01")
-#: Unit axis (A-pose rest frame) about which the left elbow flexes (the forearm moves forward);
-#: the right one is its mirror image. Anny's rest pose already flexes the elbows by about
-#: 42 degrees and abducts the arms by about 42 degrees from the vertical.
-_ELBOW_AXIS_L = np.array([-0.74, 0.0, -0.67]) / np.linalg.norm([-0.74, 0.0, -0.67])
-_REST_ELBOW = np.radians(42.0)
+
+@dataclass(frozen=True)
+class _Rig:
+    """What :func:`posture_to_pose` needs of a body model's skeleton. Joint names take the side
+    token ("{side}"); sides: (token, sign), left first, sign +1 on the left. elbow_axis_l: unit axis
+    (rest frame, Anny's canonical axes) about which the left elbow flexes (the forearm moves
+    forward), the right one its mirror image; rest_elbow: the rest pose's own elbow flexion;
+    arm_raised: how far the rest arm is raised above Anny's A-pose (rad); limits: JOINT_LIMITS."""
+
+    hip: str
+    knee: str
+    ankle: str
+    shoulder: str
+    elbow: str
+    spine: tuple[str, ...]
+    neck: str
+    sides: tuple[tuple[str, float], tuple[str, float]]
+    elbow_axis_l: np.ndarray
+    rest_elbow: float
+    arm_raised: float
+    limits: dict[str, float]
+
+
+#: Anny's rest pose already flexes the elbows by about 42 degrees and abducts the arms by
+#: about 42 degrees from the vertical (the A-pose); SMPL-X's arms are straight and horizontal
+#: (the T-pose), so its arm is lowered 48 degrees more and its elbow flexes about the vertical.
+_RIGS = {
+    "anny": _Rig(hip="upperleg01.{side}", knee="lowerleg01.{side}", ankle="foot.{side}",
+                 shoulder="upperarm01.{side}", elbow="lowerarm01.{side}",
+                 spine=("spine05", "spine04", "spine03", "spine02", "spine01"), neck="neck01",
+                 sides=(("L", 1.0), ("R", -1.0)),
+                 elbow_axis_l=np.array([-0.74, 0.0, -0.67]) / np.linalg.norm([-0.74, 0.0, -0.67]),
+                 rest_elbow=np.radians(42.0), arm_raised=0.0, limits=JOINT_LIMITS),
+    "smplx": _Rig(hip="{side}_hip", knee="{side}_knee", ankle="{side}_ankle", shoulder="{side}_shoulder",
+                  elbow="{side}_elbow", spine=("spine1", "spine2", "spine3"), neck="neck",
+                  sides=(("left", 1.0), ("right", -1.0)), elbow_axis_l=np.array([0.0, 0.0, -1.0]),
+                  rest_elbow=0.0, arm_raised=np.radians(48.0), limits=SMPLX_JOINT_LIMITS),
+}
+
+
+def _rig(model: BodyModel) -> _Rig:
+    if model.name not in _RIGS:
+        raise ValueError(f"model: motions are rigged for {sorted(_RIGS)}, got body model {model.name!r}")
+    return _RIGS[model.name]
+
+
+def joint_limits(model: BodyModel) -> dict[str, float]:
+    """{pose joint name: largest rotation (rad) a motion gives it} of ``model`` (JOINT_LIMITS for Anny)."""
+    return _rig(model).limits
+
+
 #: Gap (m) left between the body and the rest support when a frame is placed; gravity closes it.
 CLEARANCE = 0.005
 #: Gap (m) kept between a seated person's shins and the front edge of the seat.
@@ -137,7 +195,9 @@ class Motion:
     axis-angle per pose joint. global_orient: (T, 3) axis-angle and transl: (T, 3) metres,
     both in the anchor frame. support: name of the scene support surface that anchors it
     ("seat", "lying", ...). phases: {phase name: (first frame, end frame)}.
-    meta: the seed and the sampled parameters.
+    meta: the seed and the sampled parameters. root: (3,) the model's root joint at rest for
+    this shape (model coordinates): the body turns about it, and ``transl`` is where it goes
+    (Anny's root is the origin; SMPL-X's is not).
     """
 
     name: str
@@ -149,17 +209,19 @@ class Motion:
     support: str
     phases: dict[str, tuple[int, int]] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    root: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def num_frames(self) -> int:
         return int(self.pose.shape[0])
 
     def to_world(self, rotation, origin) -> tuple[np.ndarray, np.ndarray]:
-        """(global_orient (T, 3), transl (T, 3)) in the world, given the anchor frame's
-        rotation (3, 3) and origin (3,) (see :func:`anchor_frame`)."""
+        """(global_orient (T, 3), transl (T, 3)) model parameters in the world, given the anchor
+        frame's rotation (3, 3) and origin (3,) (see :func:`anchor_frame`)."""
         R = np.asarray(rotation, float)
         go = (Rotation.from_matrix(R) * Rotation.from_rotvec(self.global_orient)).as_rotvec()
-        return go, self.transl @ R.T + np.asarray(origin, float)
+        # The model adds its rest root to transl: subtract it so the root lands where the motion puts it.
+        return go, self.transl @ R.T + np.asarray(origin, float) - self.root
 
 
 # ----------------------------------------------------------------------------- postures
@@ -202,11 +264,16 @@ class Posture:
 
 
 def posture_to_pose(posture: Posture, model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
-    """(pose (P, 3), global_orient (3,)) of a posture for ``model`` (Anny rig).
+    """(pose (P, 3), global_orient (3,)) of a posture for ``model`` (Anny or SMPL-X).
 
-    Anny's 'local-ref' rotations compose down the chain in rest-aligned axes, so a child's
-    flexion adds to its parent's about the same world axis in the sagittal plane.
+    The rotations are built in Anny's canonical axes (x: the body's left, y: its back, z: up),
+    where Anny's 'local-ref' rotations compose down the chain in rest-aligned axes, so a child's
+    flexion adds to its parent's about the same world axis in the sagittal plane. SMPL-X's
+    rest joint frames are aligned with its canonical axes too and compose the same way, so its
+    rotations are the same ones carried to its axes (``canonical_axes``), and its global
+    orientation also turns its canonical frame (y up, facing +z) into the anchor frame.
     """
+    rig = _rig(model)
     pose = np.zeros((len(model.pose_joint_names), 3))
 
     def put(name, rotvec):
@@ -214,22 +281,27 @@ def posture_to_pose(posture: Posture, model: BodyModel) -> tuple[np.ndarray, np.
 
     # The sole's pitch in the world is -lean - hip + knee + ankle (about x): zero keeps it flat.
     ankle = posture.lean + posture.hip - posture.knee if posture.ankle is None else posture.ankle
-    for s, sign in (("L", 1.0), ("R", -1.0)):
-        put(f"upperleg01.{s}", (Rotation.from_rotvec([0.0, -sign * posture.abduction, 0.0])
-                                * Rotation.from_rotvec([-posture.hip, 0.0, 0.0])).as_rotvec())
-        put(f"lowerleg01.{s}", [posture.knee, 0.0, 0.0])
-        put(f"foot.{s}", [ankle, 0.0, 0.0])
+    for s, sign in rig.sides:
+        put(rig.hip.format(side=s), (Rotation.from_rotvec([0.0, -sign * posture.abduction, 0.0])
+                                     * Rotation.from_rotvec([-posture.hip, 0.0, 0.0])).as_rotvec())
+        put(rig.knee.format(side=s), [posture.knee, 0.0, 0.0])
+        put(rig.ankle.format(side=s), [ankle, 0.0, 0.0])
         # Lower the arm to the side, turn it inwards about its (then vertical) axis, flex it forward.
         arm = (Rotation.from_rotvec([-posture.shoulder, 0.0, 0.0])
                * Rotation.from_rotvec([0.0, 0.0, -sign * posture.arm_twist])
-               * Rotation.from_rotvec([0.0, sign * posture.arm_down, 0.0]))
-        put(f"upperarm01.{s}", arm.as_rotvec())
-        axis = _ELBOW_AXIS_L * np.array([1.0, 1.0, sign])
-        put(f"lowerarm01.{s}", (posture.elbow - _REST_ELBOW) * axis)
-    for name in _SPINE:
-        put(name, [posture.trunk / len(_SPINE), posture.side / len(_SPINE), 0.0])
-    put("neck01", [posture.neck, 0.0, 0.0])
-    return pose, np.array([-posture.lean, 0.0, 0.0])
+               * Rotation.from_rotvec([0.0, sign * (posture.arm_down + rig.arm_raised), 0.0]))
+        put(rig.shoulder.format(side=s), arm.as_rotvec())
+        axis = rig.elbow_axis_l * np.array([1.0, 1.0, sign])
+        put(rig.elbow.format(side=s), (posture.elbow - rig.rest_elbow) * axis)
+    for name in rig.spine:
+        put(name, [posture.trunk / len(rig.spine), posture.side / len(rig.spine), 0.0])
+    put(rig.neck, [posture.neck, 0.0, 0.0])
+    go = np.array([-posture.lean, 0.0, 0.0])
+    C = np.asarray(model.canonical_axes, np.float64)
+    if np.array_equal(C, np.eye(3)):
+        return pose, go
+    # Rotations in Anny's axes, carried to the model's: R' = C R C^T, whose rotation vector is C r.
+    return pose @ C.T, (Rotation.from_rotvec(go) * Rotation.from_matrix(C.T)).as_rotvec()
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -284,13 +356,18 @@ def _check_common(model, anchor, num_frames, fps, seed, shape):
 
 
 class _Poser:
-    """Batched forward kinematics of one person at the origin (root placement helper)."""
+    """Batched forward kinematics of one person with the root at the origin (root placement
+    helper). root: (3,) the model's rest root joint for this shape (``Motion.root``)."""
 
     def __init__(self, model: BodyModel, shape: np.ndarray):
         self.model = model
         self.shape = torch.as_tensor(shape, dtype=torch.float32)[None]
         labels = model.part_labels.cpu().numpy()
         self.masks = {p: labels == i for i, p in enumerate(PART_NAMES)}
+        rest = model.default_params(1)
+        rest.shape = self.shape.clone()
+        with torch.no_grad():
+            self.root = model(rest).joints[0, 0].double().numpy()
 
     def mask(self, *parts: str) -> np.ndarray:
         return np.any([self.masks[p] for p in parts], axis=0)
@@ -302,6 +379,8 @@ class _Poser:
         p.shape = self.shape.expand(T, -1).clone()
         p.pose = torch.as_tensor(pose, dtype=torch.float32)
         p.global_orient = torch.as_tensor(global_orient, dtype=torch.float32)
+        if self.root.any():  # Anny's root is at the origin already
+            p.transl = torch.as_tensor(-self.root, dtype=torch.float32).expand(T, -1).clone()
         with torch.no_grad():
             return self.model(p).vertices.double().numpy()
 
@@ -311,7 +390,7 @@ def _frames(postures: list[Posture], model: BodyModel, noise: np.ndarray) -> tup
     the driven joints."""
     pose, go = zip(*(posture_to_pose(c, model) for c in postures))
     pose = np.stack(pose)
-    driven = model.pose_index(list(JOINT_LIMITS))
+    driven = model.pose_index(list(joint_limits(model)))
     pose[:, driven] += noise[:, driven]
     return pose, np.stack(go)
 
@@ -425,7 +504,7 @@ def _sit_sequence(model, anchor, m: _Start, fps, seed, noise_deg, name, reverse)
     phases = _phases(T, start, end, reverse)
     meta = dict(seed=int(seed), start=start, end=end, lean_peak=lean_peak, floor_gap=floor_gap,
                 seated_knee=seated.knee, seated_hip=seated.hip, noise_deg=noise_deg)
-    return Motion(name, float(fps), shape, pose, go, transl, "seat", phases, meta)
+    return Motion(name, float(fps), shape, pose, go, transl, "seat", phases, meta, root=poser.root)
 
 
 def _phases(T: int, start: float, end: float, reverse: bool) -> dict[str, tuple[int, int]]:
@@ -491,7 +570,7 @@ def seated_shift(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, f
     a = int(round(lean_start * (T - 1)))
     meta = dict(seed=int(seed), lean_start=lean_start, shift_amp=shift_amp, max_lean=max_lean, noise_deg=noise_deg)
     return Motion("seated_shift", float(fps), shape, pose, go, transl, "seat",
-                  {"shifting": (0, a), "leaning_back": (a, T)}, meta)
+                  {"shifting": (0, a), "leaning_back": (a, T)}, meta, root=poser.root)
 
 
 def lie_down(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: float = 30.0, seed: int = 0,
@@ -528,7 +607,7 @@ def lie_down(model: BodyModel, anchor: MotionAnchor, num_frames: int = 30, fps: 
     a, b = int(round(start * (T - 1))), int(round(end * (T - 1)))
     meta = dict(seed=int(seed), start=start, end=end, end_lean=end_lean, bed=bed, noise_deg=noise_deg)
     return Motion("lie_down", float(fps), shape, pose, go, transl, "lying",
-                  {"seated": (0, a), "lying_down": (a, b), "lying": (b, T)}, meta)
+                  {"seated": (0, a), "lying_down": (a, b), "lying": (b, T)}, meta, root=poser.root)
 
 
 #: Motion registry: name -> generator(model, anchor, num_frames, fps, seed, shape, noise_deg).

@@ -74,9 +74,25 @@ class PosedBody:
     faces: np.ndarray
 
 
-def posed_body(body, coord_frame: str, world_to_camera: np.ndarray, model=None, batch: int = 16) -> PosedBody:
-    """T frames of body params posed with ``model`` (default: the params' model at full resolution)."""
-    model = load_body_model(body.model, "full") if model is None else model
+def body_model_of(body, smplx_model: Path | None = None):
+    """The full-resolution model that poses body params ``body`` (a BodyParamsNP): Anny, or SMPL-X from the
+    folder ``smplx_model``, with the gender of the file its params were made with (``model_version`` ends in
+    ``SMPLX_<GENDER>.npz``) and as many betas as they have."""
+    if body.model != "smplx":
+        return load_body_model(body.model, "full")
+    if smplx_model is None or not Path(smplx_model).exists():
+        raise ValueError(f"SMPL-X body params are posed with the SMPL-X model: expected its folder "
+                         f"(--smplx-model DIR), got {smplx_model}")
+    file = str(body.model_version).rsplit("/", 1)[-1]
+    gender = file[len("SMPLX_"):-len(".npz")].lower() if file.startswith("SMPLX_") else "neutral"
+    return load_body_model("smplx", model_path=smplx_model, gender=gender, num_betas=np.asarray(body.shape).shape[1])
+
+
+def posed_body(body, coord_frame: str, world_to_camera: np.ndarray, model=None, batch: int = 16,
+               smplx_model: Path | None = None) -> PosedBody:
+    """T frames of body params posed with ``model`` (default: the params' model at full resolution,
+    :func:`body_model_of`)."""
+    model = body_model_of(body, smplx_model) if model is None else model
     params = params_np_to_torch(body)
     chunks: dict[str, list] = {k: [] for k in ("main_joints", "keypoints", "joints", "vertices")}
     with torch.no_grad():
@@ -88,9 +104,10 @@ def posed_body(body, coord_frame: str, world_to_camera: np.ndarray, model=None, 
     return PosedBody(**posed, faces=np.asarray(model.faces, np.int64))
 
 
-def posed_points(body, coord_frame: str, world_to_camera: np.ndarray, batch: int = 16):
+def posed_points(body, coord_frame: str, world_to_camera: np.ndarray, batch: int = 16,
+                 smplx_model: Path | None = None):
     """World-frame main joints (T, 20, 3) and vertices (T, V, 3) of T frames of body params."""
-    posed = posed_body(body, coord_frame, world_to_camera, batch=batch)
+    posed = posed_body(body, coord_frame, world_to_camera, batch=batch, smplx_model=smplx_model)
     return posed.main_joints, posed.vertices
 
 
@@ -231,13 +248,15 @@ def _score_scene(seq: Sequence, vertices, pred_scene, coord_frame: str, pool: _P
     return scene
 
 
-def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
-    """Add one sequence's scores of one method to ``pool``."""
+def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool, smplx_model: Path | None = None) -> None:
+    """Add one sequence's scores of one method to ``pool``. A result of another body model than the ground
+    truth's (Anny against SMPL-X, or the reverse) is scored as :func:`_score_cross_model` says."""
     T = len(seq.frames)
     if result.body.pose.shape[0] != T:
         raise ValueError(f"result {result.method}/{result.sequence}: {result.body.pose.shape[0]} frames, "
                          f"the sequence has {T}")
-    J, V = posed_points(result.body, result.coord_frame, seq.camera.world_to_camera)
+    posed = posed_body(result.body, result.coord_frame, seq.camera.world_to_camera, smplx_model=smplx_model)
+    J, V = posed.main_joints, posed.vertices
     scene = _score_scene(seq, V, result.scene_vertices, result.coord_frame, pool)
     pool.seconds += _seconds(result)
     pool.timed_frames += T
@@ -245,7 +264,10 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
     gt = seq.gt
     if gt is None:
         return
-    gJ, gV = posed_points(gt.body, "world", seq.camera.world_to_camera)
+    if result.body.model != gt.body.model:
+        _score_cross_model(seq, result, posed, scene.vertices, pool, smplx_model)
+        return
+    gJ, gV = posed_points(gt.body, "world", seq.camera.world_to_camera, smplx_model=smplx_model)
     for name, fn, a, b in (("pje", metrics.pje, J, gJ), ("v2v", metrics.v2v, V, gV),
                            ("pa_pje", metrics.pa_pje, J, gJ), ("pa_v2v", metrics.pa_v2v, V, gV)):
         err = fn(a, b)
@@ -267,28 +289,57 @@ def score_sequence(seq: Sequence, result: MethodResult, pool: _Pool) -> None:
         pool.contacts.add(contacts, gt_contacts)
         supported = supported_frames(gt.certificates)
         pool.contacts_supported.add(contacts[supported], gt_contacts[supported])
-    if result.hit_points is not None and len(result.hit_points):
-        hits = to_world(result.hit_points, result.coord_frame, seq.camera.world_to_camera)
-        gt_contact_v = np.asarray(gt.body_contact, dtype=bool)
-        if gt_contact_v.shape[1] != gV.shape[1]:
-            # Labelled on another resolution (the quick preset's low-res body): carry them to gV's.
-            gt_contact_v = transfer_vertex_labels(
-                gt_contact_v, model_for_vertex_count(gt.body.model, gt_contact_v.shape[1]),
-                model_for_vertex_count(gt.body.model, gV.shape[1]))
-        pool.hit_err.append(metrics.hit_error(hits, result.hit_frames, gV, gt_contact_v, scene.vertices,
-                                              gt.scene_contact))
+    _score_hits(seq, result, gV, scene.vertices, pool)
+
+
+def _score_hits(seq: Sequence, result: MethodResult, gV: np.ndarray, rest_scene: np.ndarray, pool: _Pool) -> None:
+    """Add the hit error of a result's scene hits (3D points, any body model) against the ground-truth
+    bodies' world-frame vertices ``gV`` (T, V, 3) and the repaired rest scene's (N, 3)."""
+    if result.hit_points is None or not len(result.hit_points):
+        return
+    gt = seq.gt
+    hits = to_world(result.hit_points, result.coord_frame, seq.camera.world_to_camera)
+    gt_contact_v = np.asarray(gt.body_contact, dtype=bool)
+    if gt_contact_v.shape[1] != gV.shape[1]:
+        # Labelled on another resolution (the quick preset's low-res body): carry them to gV's.
+        gt_contact_v = transfer_vertex_labels(
+            gt_contact_v, model_for_vertex_count(gt.body.model, gt_contact_v.shape[1]),
+            model_for_vertex_count(gt.body.model, gV.shape[1]))
+    pool.hit_err.append(metrics.hit_error(hits, result.hit_frames, gV, gt_contact_v, rest_scene,
+                                          gt.scene_contact))
+
+
+def _score_cross_model(seq: Sequence, result: MethodResult, posed: PosedBody, rest_scene: np.ndarray, pool: _Pool,
+                       smplx_model: Path | None) -> None:
+    """Ground-truth scores of a result of another body model (``posed``: the result's bodies, world frame;
+    rest_scene: (N, 3) the repaired rest scene's vertices).
+    No vertex correspondence and no common joint definition: V2V is the point-to-surface ``v2v_p2s`` and PJE
+    the main joints' ``pje_supplied`` (joint set "main20"), as for external results; the correspondence
+    figures (``v2v_mm``, ``pje_mm``, Procrustes), the per-vertex contact labels and the pelvis-height error
+    stay unscored. Hit points are 3D, so ``hit_err`` is scored as usual."""
+    gt = posed_body(seq.gt.body, "world", seq.camera.world_to_camera, smplx_model=smplx_model)
+    T = seq.num_frames
+    pool.v2v_p2s.append(metrics.point_to_surface_v2v(list(posed.vertices), [posed.faces] * T, gt.vertices,
+                                                     gt.faces).per_frame_mm)
+    index, gt_joints = supplied_joint_pairs("main20", gt)
+    pool.pje_supplied.append(metrics.pje(posed.main_joints[:, index], gt_joints).per_frame_mm)
+    pool.joint_sets.add("main20")
+    _score_hits(seq, result, gt.vertices, rest_scene, pool)
 
 
 def supplied_joint_pairs(joint_set: str, gt: PosedBody) -> tuple[list[int], np.ndarray]:
     """The supplied joints of ``joint_set`` that have a ground-truth counterpart: (indices into the set,
     those ground-truth joints (T, J', 3)). BODY_25 is the ground-truth body's own BODY_25 (its keypoint
     regressor, the one the 2D detections come from): all 25. SMPL-X-22 maps to the 20 MAIN_JOINTS
-    (as SMPL-X results are scored, ``spine`` is spine2); spine1 and spine3 have none and are left out."""
+    (as SMPL-X results are scored, ``spine`` is spine2); spine1 and spine3 have none and are left out.
+    main20 is MAIN_JOINTS itself (the results of ``mcd fit`` with another body model than the ground truth's)."""
+    if joint_set == "main20":
+        return list(range(len(MAIN_JOINTS))), gt.main_joints
     if joint_set == "body25":
         return list(range(25)), gt.keypoints
     if joint_set == "smplx22":
         return [MAIN_FROM_SMPLX[n] for n in MAIN_JOINTS], gt.main_joints
-    raise ValueError(f"joint_set: expected 'body25' or 'smplx22', got {joint_set!r}")
+    raise ValueError(f"joint_set: expected 'body25', 'smplx22' or 'main20', got {joint_set!r}")
 
 
 def score_external_sequence(seq: Sequence, result: ExternalResult, pool: _Pool,
@@ -317,7 +368,7 @@ def score_external_sequence(seq: Sequence, result: ExternalResult, pool: _Pool,
     _score_scene(seq, vertices, result.scene_vertices, frame, pool)
     if seq.gt is None:
         return
-    gt = posed_body(seq.gt.body, "world", w2c)
+    gt = posed_body(seq.gt.body, "world", w2c, smplx_model=smplx_model)
     pool.v2v_p2s.append(metrics.point_to_surface_v2v(list(vertices), faces, gt.vertices, gt.faces).per_frame_mm)
     if joints is not None:
         index, gt_joints = supplied_joint_pairs(joint_set, gt)
@@ -345,7 +396,8 @@ def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False,
     """The evaluation report: ``{"methods": {NAME: {...}}, "undeformed": {...}, "missing": {NAME: [...]}}``.
 
     A results folder holding a ``method.json`` is read as external results (``validation.external``);
-    ``smplx_model`` is the SMPL-X model folder its parameter pickles are posed with. External results
+    ``smplx_model`` is the SMPL-X model folder its parameter pickles are posed with, and the SMPL-X ground
+    truth of a dataset generated with ``body.model: smplx`` or results of ``mcd fit`` with an SMPL-X body. External results
     carry no data fingerprint and are scored with the warning below; a method name may not be both
     external and one of ``mcd fit``'s, so their figures never pool.
 
@@ -399,7 +451,7 @@ def evaluate(data: Path, results_roots: list[Path], allow_partial: bool = False,
                                      f"fingerprint {result.data_fingerprint[:12]}... against {expected[:12]}...): "
                                      "results of another dataset or seed, or of an older version of this one")
             _check_kind(external_names, result.method, False, d)
-            score_sequence(seq, result, pools.setdefault(result.method, _Pool()))
+            score_sequence(seq, result, pools.setdefault(result.method, _Pool()), smplx_model)
             scored.setdefault(result.method, set()).add(seq.name)
     if unverified:
         print(f"[mcd evaluate] warning: {len(unverified)} result(s) carry no data fingerprint (external results, or "

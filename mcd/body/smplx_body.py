@@ -76,6 +76,7 @@ class SMPLXBody(BodyModel):
         file = path if path.is_file() else path / f"SMPLX_{gender.upper()}.npz"
         self.version = f"smplx-{smplx.__version__ if hasattr(smplx, '__version__') else 'pkg'}/{file.name}"
         self.shape_dim = self.smplx.num_betas
+        self.shape_names = [f"beta{i}" for i in range(self.shape_dim)]
         self.joint_names = list(SMPLX_JOINTS)
         self.pose_joint_names = list(SMPLX_JOINTS[1:22])
         self.register_buffer("_dtype_probe", torch.zeros(1, dtype=dtype))

@@ -19,7 +19,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-partial", action="store_true",
                    help="score a method that lacks results for some sequences on the others (they are listed)")
     p.add_argument("--smplx-model", type=Path, metavar="DIR",
-                   help="SMPL-X model folder (SMPLX_<GENDER>.npz) to pose external SMPL-X parameter pickles with")
+                   help="SMPL-X model folder (SMPLX_<GENDER>.npz) to pose SMPL-X bodies with: external SMPL-X "
+                        "parameter pickles, an SMPL-X-bodied dataset's ground truth, SMPL-X results of mcd fit")
     p.set_defaults(func=run)
 
 

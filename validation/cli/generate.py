@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from mcd.config import ConfigError
+from mcd.config import ConfigError, merge_config
 from synth.config import load_config
 from synth.generate import generate
 
@@ -19,6 +19,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="YAML/JSON file overriding preset parameters (physics included)")
     p.add_argument("--seed", type=int, default=None, help="master seed (overrides the config)")
+    p.add_argument("--smplx-model", type=Path, default=None, metavar="DIR",
+                   help="SMPL-X bodies from this model folder (SMPLX_<GENDER>.npz) instead of Anny: sets "
+                        "body.model smplx, body.model_path DIR and body.resolution full")
     p.add_argument("--out", type=Path, required=True, help="dataset folder (resumed when it exists)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument("--preview", action="store_true", help="write a contact-sheet PNG per sequence")
@@ -30,6 +33,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``mcd generate`` from parsed arguments; returns the exit status (2: a bad config)."""
     try:
         cfg = load_config(args.preset, args.config, seed=args.seed)
+        if args.smplx_model is not None:
+            cfg = merge_config(cfg, {"body": {"model": "smplx", "model_path": str(args.smplx_model.resolve()),
+                                              "resolution": "full"}})
     except ConfigError as exc:
         print(f"mcd generate: {exc}", file=sys.stderr)
         return 2
