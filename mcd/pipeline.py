@@ -36,6 +36,7 @@ from mcd.stages.stage1 import Stage1Result, fit_stage1
 from mcd.stages.raycast_contacts import world_to_camera_scene
 from mcd.stages.report import FrameReport, merge_reports
 from mcd.stages.scene_repair import SceneRepair, repair_scene
+from mcd.stages.start_perturbation import InitPerturbation, perturb_start_params, start_rng
 from mcd.stages.stage2 import run_stage2
 from mcd.stages.stage2_result import Stage2Result
 from mcd.stages.stage2_config import Stage2Config
@@ -80,6 +81,7 @@ class FitConfig(DictConfig):
     elastic: ElasticConfig = field(default_factory=ElasticConfig)
     prox: ProxConfig = field(default_factory=ProxConfig)
     posa: PosaConfig = field(default_factory=PosaConfig)
+    init_perturbation: InitPerturbation = field(default_factory=InitPerturbation)
     seed: int = 0
 
 
@@ -155,7 +157,13 @@ class MethodOutput:
 
 
 def _stage1(inputs: FitInputs, cfg: FitConfig) -> Stage1Result:
-    return fit_stage1(inputs.keypoints, inputs.K, inputs.dist, inputs.image_size, inputs.body_model, cfg.stage1)
+    """Stage 1, then ``cfg.init_perturbation`` (a deliberately wrong start) when it is set."""
+    s1 = fit_stage1(inputs.keypoints, inputs.K, inputs.dist, inputs.image_size, inputs.body_model, cfg.stage1)
+    p = cfg.init_perturbation
+    if not p.active:
+        return s1
+    rng = start_rng(p.seed, inputs.sequence.name)
+    return replace(s1, params=perturb_start_params(s1.params, p.rotation_deg, p.translation_m, rng))
 
 
 def _stage1_output(s1: Stage1Result) -> MethodOutput:

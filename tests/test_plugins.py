@@ -6,7 +6,6 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
-import torch
 
 from mcd.io import GroundTruth, Sequence, list_results, write_dataset_manifest, write_sequence
 from mcd.methods import MethodEstimate, MethodInputs, PluginOutputError

@@ -6,7 +6,6 @@ import pytest
 import torch
 import trimesh
 
-from mcd.body import load_body_model
 from mcd.body.base import transform_params
 from mcd.elastic import TetrahedralisationError
 from mcd.io.structures import SceneMesh

@@ -18,8 +18,9 @@ from tests.fixtures import seated_sequence
 from validation.cli import main
 from validation.stress import (
     AXES, check_levels, data_overrides, level_fit_config, occlusion_overrides, perturb_keypoints,
-    perturb_keypoints_oks, perturb_sequence, perturb_start_params, run_stress, sequence_rng, stage1_start_perturbation,
+    perturb_keypoints_oks, perturb_sequence, run_stress, sequence_rng,
 )
+from mcd.stages.start_perturbation import perturb_start_params
 
 
 def test_keypoint_noise_has_the_requested_sigma_and_leaves_missing_points_alone():
@@ -87,13 +88,19 @@ def test_start_perturbation_turns_about_the_root_joint_by_the_level():
     torch.testing.assert_close(moved.global_orient, params.global_orient)
 
 
-def test_start_perturbation_wraps_stage1_and_is_restored():
-    original = pipeline.fit_stage1
-    with pytest.raises(RuntimeError, match="boom"):
-        with stage1_start_perturbation(10.0, 0.1, 0, "seq"):
-            assert pipeline.fit_stage1 is not original
-            raise RuntimeError("boom")
-    assert pipeline.fit_stage1 is original
+def test_the_init_hook_is_applied_after_stage1_and_recorded():
+    seq = seated_sequence(T=2)
+    plain = pipeline.fit_sequence(seq, "smplifyx", FitConfig())
+    cfg = config_from_dict(FitConfig, {"init_perturbation": {"rotation_deg": 30.0, "translation_m": 0.25, "seed": 4}})
+    turned = pipeline.fit_sequence(seq, "smplifyx", cfg)  # Stage 1 alone: its output is the perturbed start
+    assert turned.config["init_perturbation"] == {"rotation_deg": 30.0, "translation_m": 0.25, "seed": 4}
+    shift = np.linalg.norm(turned.body.transl - plain.body.transl, axis=-1)
+    np.testing.assert_allclose(shift, 0.25, atol=1e-6)
+    rel = roma.rotvec_to_rotmat(torch.as_tensor(turned.body.global_orient)) @ \
+        roma.rotvec_to_rotmat(torch.as_tensor(plain.body.global_orient)).transpose(-1, -2)
+    np.testing.assert_allclose(roma.rotmat_to_rotvec(rel).norm(dim=-1).numpy(), math.radians(30.0), atol=1e-5)
+    assert level_fit_config(FitConfig(), "init_rotation", 15.0).init_perturbation.rotation_deg == 15.0
+    assert level_fit_config(FitConfig(), "init_translation", 0.1).init_perturbation.translation_m == 0.1
 
 
 def test_mask_noise_is_seeded_per_frame_and_exact_at_level_zero():
@@ -164,6 +171,24 @@ def test_stress_keypoint_noise_on_the_fixture_writes_json_and_png_without_nan(tm
     image = cv2.imread(str(out / "stress_keypoint_noise.png"))
     assert image is not None and image.shape[0] > 200 and image.std() > 5
     assert "smplifyx" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_stress_on_the_first_sequences_with_oks_noise(tmp_path):
+    data = tmp_path / "data"
+    write_sequence(data, seated_sequence(T=2, name="a"))
+    write_sequence(data, seated_sequence(T=3, name="b"))
+    write_dataset_manifest(data, config={"fixture": "seated"}, seed=0)
+    rc = main(["stress", "--axis", "keypoint_noise_oks", "--levels", "0", "0.5", "--data", str(data), "--methods",
+               "smplifyx", "--out", str(tmp_path / "out"), "--sequences", "1", "--no-progress"])
+    assert rc == 0
+    content = json.loads((tmp_path / "out" / "stress_keypoint_noise_oks.json").read_text())
+    assert content["sequences"] == 1 and content["failures"] == 0
+    rows = content["results"]["smplifyx"]
+    assert [r["frames"] for r in rows] == [2, 2]  # sequence "a" only
+    assert rows[1]["pje_mm"] > rows[0]["pje_mm"]
+    assert main(["stress", "--axis", "keypoint_noise", "--data", str(data), "--out", str(tmp_path / "o2"),
+                 "--sequences", "0"]) == 2
 
 
 def test_a_method_that_fails_is_recorded_per_level_and_the_run_goes_on(tmp_path, monkeypatch):

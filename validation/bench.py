@@ -86,14 +86,14 @@ def load_bench_config(path: str | Path | None, seed: int | None = None) -> Bench
 
 
 def generate_data(preset: str, overrides: dict, out: Path, seed: int | None = None,
-                  progress: bool = True) -> tuple[Path, dict]:
-    """Generate (or resume) ``preset`` with ``overrides`` (and ``seed``) into ``out``; return (out, resolved
-    config dict)."""
+                  progress: bool = True, limit: int | None = None) -> tuple[Path, dict]:
+    """Generate (or resume) ``preset`` with ``overrides`` (and ``seed``) into ``out``, its first ``limit``
+    sequences only when given; return (out, resolved config dict)."""
     from synth.config import load_config
     from synth.generate import generate
 
     cfg = load_config(preset, overrides or None, seed=seed)
-    report = generate(cfg, out, progress=progress)
+    report = generate(cfg, out, progress=progress, limit=limit)
     log(f"data: {len(report.written)} sequence(s) generated, {len(report.skipped)} reused in {out}")
     return out, config_to_dict(cfg)
 

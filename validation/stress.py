@@ -5,6 +5,7 @@
     mcd stress --axis keypoint_noise --levels 0 2 5 10 --out out/stress            # quick preset
     mcd stress --axis occlusion --levels 0 0.2 0.4 0.6 --preset standard --out out/stress
     mcd stress --axis init_rotation --levels 0 15 30 --data DIR --methods smplifyx mcd_full --out out/stress
+    mcd stress --axis keypoint_noise_oks --preset standard --sequences 4 --out out/stress  # 4 standard sequences
 
 Axes (level unit in brackets):
 
@@ -29,12 +30,10 @@ Axes (level unit in brackets):
 Perturbations are seeded per sequence and axis, not per level (common random numbers: a level
 scales the same draws), so curves are smooth in the level and runs are reproducible.
 
-The Stage-1 start is perturbed by :func:`stage1_start_perturbation`, a stand-in for a pipeline
-hook: it wraps ``mcd.pipeline.fit_stage1`` for the duration of one fit. Proposed hook:
-``FitConfig.init_perturbation = InitPerturbation(rotation_deg, translation_m, seed)`` applied by
-``mcd.pipeline._stage1`` with :func:`perturb_start_params` (then moved to ``mcd.stages``).
-A plug-in method (docs/methods.md) sees the perturbed data and inputs of every axis but the two
-``init_*`` ones, which move only the pipeline's own Stage-1 start.
+The Stage-1 start is perturbed through the pipeline's own hook, ``FitConfig.init_perturbation``
+(:mod:`mcd.stages.start_perturbation`: applied after Stage 1, recorded in every result's config).
+A plug-in method (docs/methods.md) sees the perturbed data and inputs of every axis; of the two
+``init_*`` ones it receives the setting in its config, which the built-in Stage 1 applies.
 
 Writes ``OUT/stress_<axis>.json`` (per method and level: every evaluate metric, failures) and
 ``OUT/stress_<axis>.png`` (PJE and non-collision against the level). A failing fit or evaluation is
@@ -43,7 +42,6 @@ recorded as failures and stored as null).
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import io
 import math
@@ -52,16 +50,11 @@ import traceback
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
-import roma
-import torch
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-import mcd.pipeline as pipeline
-from mcd.body import BodyParams
 from mcd.config import config_to_dict, merge_config
 from mcd.io import FrameInputs, LazyFrames, Sequence, package_versions, write_results
 from mcd.io._files import atomic_write_bytes, write_json
@@ -245,48 +238,6 @@ def perturb_sequence(seq: Sequence, axis: str, level: float, seed: int) -> Seque
     return dataclasses.replace(seq, frames=LazyFrames(load, kp))
 
 
-# ----------------------------------------------------------------------------- Stage-1 start perturbation
-def perturb_start_params(params: BodyParams, rotation_deg: float, translation_m: float,
-                         rng: np.random.Generator) -> BodyParams:
-    """Bodies (T frames) turned by ``rotation_deg`` about their root joint and moved by ``translation_m``.
-
-    One random rotation axis and one random direction for all T frames (a wrong start of the
-    sequence, not per-frame jitter). The models rotate about the root joint, so the turn changes
-    only ``global_orient``.
-    """
-    if not (rotation_deg >= 0 and translation_m >= 0):
-        raise ValueError(f"rotation_deg, translation_m: expected >= 0, got {rotation_deg}, {translation_m}")
-    axis = rng.standard_normal(3)
-    direction = rng.standard_normal(3)
-    axis /= np.linalg.norm(axis)
-    direction /= np.linalg.norm(direction)
-    dt = params.global_orient.dtype
-    delta = roma.rotvec_to_rotmat(torch.as_tensor(axis * math.radians(rotation_deg), dtype=dt))
-    orient = roma.rotmat_to_rotvec(delta @ roma.rotvec_to_rotmat(params.global_orient))
-    transl = params.transl + torch.as_tensor(direction * translation_m, dtype=params.transl.dtype)
-    return params.replace(global_orient=orient, transl=transl)
-
-
-@contextlib.contextmanager
-def stage1_start_perturbation(rotation_deg: float, translation_m: float, seed: int,
-                              sequence: str) -> Iterator[None]:
-    """Within the block, every Stage-1 fit of the pipeline returns perturbed bodies (the same for
-    every method of ``sequence``). Not thread-safe: it swaps ``mcd.pipeline.fit_stage1``."""
-    original = pipeline.fit_stage1
-
-    def perturbed(*args, **kwargs):
-        result = original(*args, **kwargs)
-        rng = sequence_rng(seed, "init", sequence)
-        return dataclasses.replace(result, params=perturb_start_params(result.params, rotation_deg,
-                                                                        translation_m, rng))
-
-    pipeline.fit_stage1 = perturbed
-    try:
-        yield
-    finally:
-        pipeline.fit_stage1 = original
-
-
 # ----------------------------------------------------------------------------- configs per level
 def contact_noise_overrides(level: float, seed: int) -> dict:
     """FitConfig overrides of a contact_noise level (the flip rate): the noisy-oracle estimator."""
@@ -294,7 +245,10 @@ def contact_noise_overrides(level: float, seed: int) -> dict:
 
 
 def level_fit_config(base: FitConfig, axis: str, level: float) -> FitConfig:
-    """The FitConfig of a level (only contact_noise changes it)."""
+    """The FitConfig of a level: contact_noise's estimator, or init_*'s start perturbation."""
+    if axis in ("init_rotation", "init_translation"):
+        key = "rotation_deg" if axis == "init_rotation" else "translation_m"
+        return merge_config(base, {"init_perturbation": {key: level, "seed": base.seed}})
     if axis != "contact_noise":
         return base
     try:
@@ -358,13 +312,8 @@ def _fit_level(sequences: list[Path], axis: str, level: float, methods: list[str
             bar.update(len(methods))
             continue
         for method in methods:
-            rot = level if axis == "init_rotation" else 0.0
-            shift = level if axis == "init_translation" else 0.0
-            start = stage1_start_perturbation(rot, shift, cfg.seed, seq.name) if rot or shift \
-                else contextlib.nullcontext()
             try:
-                with start:
-                    result = fit_sequence(seq, method, cfg)
+                result = fit_sequence(seq, method, cfg)
                 write_results(root / method, dataclasses.replace(result, data_fingerprint=fingerprint), overwrite=True)
             except Exception as exc:  # noqa: BLE001 - recorded for the level
                 failures[method].append({"sequence": seq.name, "error": f"{type(exc).__name__}: {exc}",
@@ -399,14 +348,17 @@ def check_targets(results: dict[str, list[dict]], levels: list[float], axis: str
 
 def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = None, preset: str = "quick",
                data: str | Path | None = None, config: str | Path | None = None, seed: int | None = None,
-               progress: bool = True) -> StressReport:
+               progress: bool = True, sequences: int | None = None) -> StressReport:
     """Run every method at every level of ``axis`` (module docstring); write the JSON and the plot.
 
     data: an existing dataset (not for ``occlusion`` or ``stiffness``, which regenerate the data per level).
     config: a bench config file ({generator, fit}). seed: the generator's and the methods' seed,
-    which also seeds the perturbations.
+    which also seeds the perturbations. sequences: only the first this many sequences of the data
+    (generated or given), e.g. 4 of ``standard``, so that curves are not judged on a dozen frames.
     """
     levels = check_levels(axis, levels)
+    if sequences is not None and not (isinstance(sequences, int) and sequences >= 1):
+        raise ValueError(f"sequences: expected a positive number of sequences, got {sequences!r}")
     method_list = resolve_methods(methods)
     bench_cfg = load_bench_config(config, seed)
     out = Path(out)
@@ -418,7 +370,7 @@ def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = N
     base_data = None
     if kind != "data":
         base_data = Path(data) if data is not None else \
-            generate_data(preset, bench_cfg.generator, out / "data", bench_cfg.seed, progress)[0]
+            generate_data(preset, bench_cfg.generator, out / "data", bench_cfg.seed, progress, sequences)[0]
     results: dict[str, list[dict]] = {m: [] for m in method_list}
     level_info = []
     for i, (level, cfg) in enumerate(zip(levels, level_cfgs)):
@@ -426,10 +378,11 @@ def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = N
         info: dict = {"level": level}
         if kind == "data":
             overrides = data_overrides(axis, bench_cfg.generator, level)
-            data_dir = generate_data(preset, overrides, out / "data" / f"{axis}_{level:g}", bench_cfg.seed, progress)[0]
+            data_dir = generate_data(preset, overrides, out / "data" / f"{axis}_{level:g}", bench_cfg.seed, progress,
+                                     sequences)[0]
         else:
             data_dir = base_data
-        seq_dirs = iter_sequence_dirs(data_dir)
+        seq_dirs = iter_sequence_dirs(data_dir)[:sequences]
         if axis == "occlusion":
             info["achieved_occlusion"] = _achieved_occlusion(seq_dirs)
         root = out / "results" / axis / f"level{i}_{level:g}"
@@ -452,6 +405,7 @@ def run_stress(axis: str, levels, out: str | Path, methods: list[str] | None = N
     n_fail = sum(len(r["failures"]) for rows in results.values() for r in rows)
     content = {"axis": axis, "unit": AXES[axis].unit, "levels": levels, "methods": method_list,
                "preset": preset if data is None else None, "data": None if data is None else str(data),
+               "sequences": sequences,
                "seed": bench_cfg.fit.seed, "generator_overrides": bench_cfg.generator,
                "fit_config": config_to_dict(bench_cfg.fit), "package_versions": package_versions(),
                "level_info": level_info, "results": results, "targets": check_targets(results, levels, axis),

@@ -25,6 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, help="existing dataset (all axes but occlusion)")
     p.add_argument("--config", type=Path, help="YAML/JSON with optional 'generator' and 'fit' sections")
     p.add_argument("--seed", type=int, help="seed of the generator, the methods and the perturbations")
+    p.add_argument("--sequences", type=int, help="only the first N sequences (e.g. --preset standard --sequences 4)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=run)
 
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     levels = args.levels if args.levels else AXES[args.axis].default_levels
     try:
         report = run_stress(args.axis, levels, args.out, args.methods, args.preset, args.data, args.config, args.seed,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, sequences=args.sequences)
     except ValueError as exc:
         print(f"mcd stress: {exc}", file=sys.stderr)
         return 2
