@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -143,14 +143,20 @@ def _fail(where: str, frame: int | None, field: str, message: str):
 
 
 def _check_array(where: str, field: str, value, shape: tuple[tuple[str, int], ...]) -> np.ndarray:
-    """``value`` as an array of ``shape`` ((letter, size), ...), finite on every frame."""
-    arr = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+    """``value`` as a NumPy array of ``shape`` ((letter, size), ...), finite on every frame. A tensor
+    may require grad, live on a GPU or be half precision: what is checked is what is kept."""
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu()
+        arr = (value.float() if value.is_floating_point() and value.dtype not in (torch.float32, torch.float64)
+               else value).numpy()
+    else:
+        arr = np.asarray(value)
     expected = "(" + ", ".join(f"{k}={n}" if k else str(n) for k, n in shape) + ")"
     if arr.shape != tuple(n for _, n in shape):
         _fail(where, None, field, f"expected shape {expected}, got {arr.shape}")
     if arr.dtype != bool:
-        if not np.issubdtype(arr.dtype, np.number):
-            _fail(where, None, field, f"expected numbers, got dtype {arr.dtype}")
+        if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            _fail(where, None, field, f"expected real numbers, got dtype {arr.dtype}")
         bad = ~np.isfinite(arr.reshape(arr.shape[0], -1)).all(axis=1)
         if bad.any():
             t = int(np.flatnonzero(bad)[0])
@@ -169,8 +175,9 @@ def _check_per_frame(where: str, field: str, value, T: int, kind: type) -> list:
 
 
 def check_estimate(estimate, inputs: MethodInputs, method: str) -> MethodEstimate:
-    """Validate a plug-in's estimate against its inputs; raise PluginOutputError naming the method, the
-    sequence, the frame and the field of the first problem."""
+    """Validate a plug-in's estimate against its inputs and return it as checked: NumPy arrays (body
+    params as CPU tensors of them), whatever device, dtype or autograd state it came in; raise
+    PluginOutputError naming the method, the sequence, the frame and the field of the first problem."""
     where = f"method {method!r} on sequence {inputs.sequence!r}"
     if not isinstance(estimate, MethodEstimate):
         raise PluginOutputError(f"{where}: expected a mcd.methods.MethodEstimate, got {type(estimate).__name__}")
@@ -180,11 +187,12 @@ def check_estimate(estimate, inputs: MethodInputs, method: str) -> MethodEstimat
     P = len(model.pose_joint_names)
     body_shapes = {"shape": (("T", T), ("S", model.shape_dim)), "pose": (("T", T), ("P", P), ("", 3)),
                    "global_orient": (("T", T), ("", 3)), "transl": (("T", T), ("", 3))}
-    for f in fields(BodyParams):
-        _check_array(where, f"body.{f.name}", getattr(estimate.body, f.name), body_shapes[f.name])
+    body = BodyParams(*(torch.as_tensor(_check_array(where, f"body.{f.name}", getattr(estimate.body, f.name),
+                                                     body_shapes[f.name])) for f in fields(BodyParams)))
+    scene = contacts = None
     if estimate.scene_vertices is not None:
-        _check_array(where, "scene_vertices", estimate.scene_vertices,
-                     (("T", T), ("N", len(inputs.scene.vertices)), ("", 3)))
+        scene = _check_array(where, "scene_vertices", estimate.scene_vertices,
+                             (("T", T), ("N", len(inputs.scene.vertices)), ("", 3)))
     if estimate.body_contacts is not None:
         contacts = _check_array(where, "body_contacts", estimate.body_contacts, (("T", T), ("V", model.num_vertices)))
         if contacts.dtype != bool:
@@ -198,4 +206,4 @@ def check_estimate(estimate, inputs: MethodInputs, method: str) -> MethodEstimat
             for key, v in frame_losses.items():
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
                     _fail(where, t, f"losses.{key}", f"expected a finite number, got {v!r}")
-    return estimate
+    return replace(estimate, body=body, scene_vertices=scene, body_contacts=contacts)

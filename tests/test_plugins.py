@@ -6,6 +6,7 @@ from dataclasses import fields
 
 import numpy as np
 import pytest
+import torch
 
 from mcd.io import GroundTruth, Sequence, list_results, write_dataset_manifest, write_sequence
 from mcd.methods import MethodEstimate, MethodInputs, PluginOutputError
@@ -45,6 +46,15 @@ def bad_scene(inputs, config, seed):
 def infinite_loss(inputs, config, seed):
     T = inputs.num_frames
     return MethodEstimate(body=inputs.body_model.default_params(T), losses=[{"mine": 1.0}, {"mine": float("inf")}])
+
+
+def optimising(inputs, config, seed):
+    """What an optimising plug-in returns as it stands: tensors that still require grad, half precision."""
+    T = inputs.num_frames
+    body = inputs.body_model.default_params(T)
+    body = body.replace(transl=body.transl.clone().requires_grad_(True) * 1.0)
+    scene = torch.as_tensor(inputs.scene.vertices, dtype=torch.float16).repeat(T, 1, 1).requires_grad_(True)
+    return MethodEstimate(body=body, scene_vertices=scene * 1.0)
 
 
 def not_an_estimate(inputs, config, seed):
@@ -151,3 +161,10 @@ def test_the_example_plugin_runs_through_bench_and_regress_beside_a_built_in(dat
     assert set(json.loads(baseline.read_text())["methods"]) == {"smplifyx", "my_method"}
     assert main(["regress", "--methods", "smplifyx", "my_method", "--baseline", str(baseline),
                  "--data", str(dataset), "--no-progress"]) == 0
+
+
+def test_an_estimate_of_grad_requiring_half_tensors_is_taken_as_checked():
+    seq = seated_sequence(T=2)
+    result = fit_sequence(seq, "tests.test_plugins:optimising", FitConfig())
+    assert result.scene_vertices.shape == (2, len(seq.scene.vertices), 3)
+    assert result.scene_vertices.dtype == np.float32 and np.isfinite(result.body.transl).all()

@@ -85,6 +85,10 @@ def body_model_of(body, smplx_model: Path | None = None):
                          f"(--smplx-model DIR), got {smplx_model}")
     file = str(body.model_version).rsplit("/", 1)[-1]
     gender = file[len("SMPLX_"):-len(".npz")].lower() if file.startswith("SMPLX_") else "neutral"
+    wanted = Path(smplx_model) / f"SMPLX_{gender.upper()}.npz"
+    if Path(smplx_model).is_dir() and not wanted.is_file():
+        raise ValueError(f"{smplx_model}: expected {wanted.name} (the params were made with the {gender} model), "
+                         f"found {sorted(p.name for p in Path(smplx_model).glob('SMPLX_*'))}")
     return load_body_model("smplx", model_path=smplx_model, gender=gender, num_betas=np.asarray(body.shape).shape[1])
 
 

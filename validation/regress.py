@@ -228,8 +228,9 @@ def format_diff(comparison: Comparison, only: tuple[str, ...] | None = None) -> 
 
 # ----------------------------------------------------------------------------- the run
 def default_cache_dir() -> Path:
-    """``$MCD_CACHE_DIR`` or ``~/.cache/mocapdeform``, plus ``regress``."""
-    return Path(os.environ.get("MCD_CACHE_DIR", Path.home() / ".cache" / "mocapdeform")) / "regress"
+    """``$MCD_CACHE_DIR`` (``~`` expanded: CI systems pass it unexpanded) or ``~/.cache/mocapdeform``,
+    plus ``regress``."""
+    return Path(os.environ.get("MCD_CACHE_DIR", Path.home() / ".cache" / "mocapdeform")).expanduser() / "regress"
 
 
 def cached_dataset(preset: str, seed: int, cache_dir: Path, progress: bool = True) -> tuple[Path, dict]:
