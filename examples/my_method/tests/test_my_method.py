@@ -49,3 +49,16 @@ def test_a_worse_baseline_fails_with_a_diff_and_update_accepts_the_change(datase
     assert any(line.split()[:2] == ["my_method", "pje_mm"] and "WORSE" in line for line in out.splitlines())
     assert regress(dataset, strict, "--update") == 0
     assert regress(dataset, strict) == 0
+
+
+@pytest.mark.slow
+def test_the_example_runs_on_quick_through_the_entry_point(tmp_path):
+    """The whole path on the `quick` preset (generated once into the regression cache, as
+    ``mcd regress`` does): ``mcd fit --method my_method`` through the entry point, then ``mcd evaluate``."""
+    from validation.regress import cached_dataset, default_cache_dir
+
+    data, _ = cached_dataset("quick", 0, default_cache_dir(), progress=False)
+    assert main(["fit", str(data), "--method", "my_method", "--out", str(tmp_path / "res")]) == 0
+    assert main(["evaluate", str(data), str(tmp_path / "res"), "--json", str(tmp_path / "m.json")]) == 0
+    row = json.loads((tmp_path / "m.json").read_text())["methods"]["my_method"]
+    assert row["frames"] == 12 and row["failed_frames"] == 0 and 0 < row["pje_mm"] < 1000
