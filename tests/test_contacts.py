@@ -26,7 +26,7 @@ from mcd.contacts import (
     temporal_mean,
 )
 from mcd.pipeline import ContactsConfig
-from synth.motion import Posture, posture_to_pose
+from synth.posture import Posture, posture_to_pose
 from validation.metrics import contact_precision_recall
 
 DOWN = np.array([0.0, 0.0, -1.0])

@@ -5,9 +5,8 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from mcd.body import load_body_model
-from synth.motion import (
-    CLEARANCE, HINGES, JOINT_LIMITS, MOTIONS, Motion, MotionAnchor, anchor_frame, make_motion,
-)
+from synth.motion import CLEARANCE, MOTIONS, Motion, MotionAnchor, anchor_frame, make_motion
+from synth.posture import HINGES, JOINT_LIMITS
 
 SOFA = MotionAnchor(surface_height=0.45, half_depth=0.285, half_width=0.39, back_distance=0.295)
 BED = MotionAnchor(surface_height=0.5, half_depth=0.98, half_width=0.69)

@@ -14,7 +14,7 @@ from mcd.io import read_sequence, write_dataset_manifest, write_sequence
 from mcd.io.results import MethodResult, write_results
 from mcd.io.structures import BodyParamsNP
 from synth.config import load_config
-from synth.motion import Posture, posture_to_pose
+from synth.posture import Posture, posture_to_pose
 from tests.fixtures import seated_sequence
 from tests.smplx_fixture import write_fake_smplx
 from validation.cli import main

@@ -33,7 +33,7 @@ from mcd.energy.robust import geman_mcclure, geman_mcclure_unscaled
 from mcd.optim.lbfgs import batched_lbfgs
 from mcd.stages.keypoints import check_keypoints_2d
 from mcd.stages.stage1 import FLAG_FLIP_TRIED, FLAG_NO_KEYPOINTS, fit_stage1
-from synth.motion import Posture, posture_to_pose
+from synth.posture import Posture, posture_to_pose
 from validation.metrics import pa_pje
 
 WIDTH, HEIGHT = 640, 480
