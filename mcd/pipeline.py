@@ -338,13 +338,12 @@ def _run_plugin(plugin: PluginMethod, inputs: FitInputs, cfg: FitConfig) -> Meth
     T = view.num_frames
     flags = estimate.flags or [[] for _ in range(T)]
     losses = estimate.losses or [{} for _ in range(T)]
-    body = estimate.body
     return MethodOutput(
-        params=BodyParams(*(torch.as_tensor(v) for v in (body.shape, body.pose, body.global_orient, body.transl))),
+        params=estimate.body,
         reports=[FrameReport(flags=list(f), losses={k: float(v) for k, v in l.items()}) for f, l in zip(flags, losses)],
         stage_seconds={"method": seconds},
-        scene_vertices=None if estimate.scene_vertices is None else np.asarray(estimate.scene_vertices, np.float32),
-        body_contacts=None if estimate.body_contacts is None else np.asarray(estimate.body_contacts, bool))
+        scene_vertices=None if estimate.scene_vertices is None else estimate.scene_vertices.astype(np.float32),
+        body_contacts=estimate.body_contacts)
 
 
 def _params_to_np(model: BodyModel, params: BodyParams) -> BodyParamsNP:

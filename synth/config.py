@@ -157,7 +157,7 @@ class KeypointConfig(DictConfig):
         detector's error: per-keypoint sigma ``oks_scale`` x COCO's OKS sigma x the person's
         image scale, correlated over ``oks_correlation_s`` seconds, with ``oks_outliers`` of the
         keypoints on a wrong limb or the other side; ``synth.detectors.oks_noise_process``).
-    oks_scale: the OKS model's factor on COCO's sigmas (1 = COCO's own keypoint spread).
+    oks_scale: the OKS model's factor on COCO's tabulated per-keypoint sigmas (docs/detectors.md).
     oks_outliers: share of keypoints that are outliers (OKS model).
     oks_correlation_s: correlation time of the OKS model's noise (s); 0 = independent frames.
     """

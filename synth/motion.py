@@ -3,9 +3,9 @@
 A motion is T frames of body parameters in the frame of a support surface (the *anchor
 frame*): origin at the support's rest centre (``SupportSurface.centre``), z up, y along
 ``-facing`` and x along the body's left (``lateral``). Anny's canonical frame (facing -y,
-left at +x) is thus a person facing the way the furniture faces (SMPL-X's, y up and facing +z,
-is turned into it by the global orientation, :func:`synth.posture.posture_to_pose`); the floor is the plane
-z = -surface_height. :func:`anchor_frame` maps the anchor frame to the world.
+left at +x) is thus a person facing the way the furniture faces (SMPL-X's, y up and facing
++z, is turned into it by the global orientation, :func:`synth.posture.posture_to_pose`); the
+floor is the plane z = -surface_height. :func:`anchor_frame` maps the anchor frame to the world.
 
 Every motion is a blend of a few key postures (:class:`synth.posture.Posture`, anatomical angles)
 driven by smooth timing curves, plus smooth joint-angle noise; the root is then placed

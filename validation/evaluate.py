@@ -13,6 +13,7 @@ and the Procrustes figures stay null, so the two kinds are never mixed.
 """
 from __future__ import annotations
 
+import functools
 import sys
 import warnings
 
@@ -89,7 +90,13 @@ def body_model_of(body, smplx_model: Path | None = None):
     if Path(smplx_model).is_dir() and not wanted.is_file():
         raise ValueError(f"{smplx_model}: expected {wanted.name} (the params were made with the {gender} model), "
                          f"found {sorted(p.name for p in Path(smplx_model).glob('SMPLX_*'))}")
-    return load_body_model("smplx", model_path=smplx_model, gender=gender, num_betas=np.asarray(body.shape).shape[1])
+    return _smplx_model(str(smplx_model), gender, int(np.asarray(body.shape).shape[1]))
+
+
+@functools.lru_cache(maxsize=4)
+def _smplx_model(folder: str, gender: str, num_betas: int):
+    """One SMPL-X model per file and betas for a whole evaluation (it only poses, under no_grad)."""
+    return load_body_model("smplx", model_path=folder, gender=gender, num_betas=num_betas)
 
 
 def posed_body(body, coord_frame: str, world_to_camera: np.ndarray, model=None, batch: int = 16,

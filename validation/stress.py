@@ -221,6 +221,8 @@ def perturb_sequence(seq: Sequence, axis: str, level: float, seed: int) -> Seque
         rng = sequence_rng(seed, axis, seq.name)
         if axis == "keypoint_noise":
             kp = perturb_keypoints(seq.keypoints_array(), level, size, rng)
+        elif level == 0:  # the data as they are: no need to read every mask for the person scales
+            kp = seq.keypoints_array()
         else:
             scales = np.array([person_scale(f.person_mask) for f in frames])
             kp = perturb_keypoints_oks(seq.keypoints_array(), scales, level, float(seq.fps), size, rng)

@@ -25,7 +25,7 @@ __all__ = [
     "vertex_normals",
     "edges",
     "boundary_edges",
-    "nonmanifold_edges",
+    "edge_use_counts",
     "is_closed",
     "vertex_adjacency",
     "k_ring",
@@ -251,7 +251,7 @@ def edges(faces) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
-def _edge_counts(faces) -> tuple[np.ndarray, np.ndarray]:
+def edge_use_counts(faces) -> tuple[np.ndarray, np.ndarray]:
     """Unique undirected edges (E, 2), each sorted, and how many faces (F, 3) use each (E,)."""
     e = np.sort(_half_edges(_faces_np(faces)), axis=1)
     return np.unique(e, axis=0, return_counts=True)
@@ -259,19 +259,13 @@ def _edge_counts(faces) -> tuple[np.ndarray, np.ndarray]:
 
 def boundary_edges(faces) -> np.ndarray:
     """Undirected edges (E_b, 2) used by exactly one face. faces: (F, 3)."""
-    u, counts = _edge_counts(faces)
+    u, counts = edge_use_counts(faces)
     return u[counts == 1]
-
-
-def nonmanifold_edges(faces) -> np.ndarray:
-    """Undirected edges (E_n, 2) shared by more than two faces. faces: (F, 3)."""
-    u, counts = _edge_counts(faces)
-    return u[counts > 2]
 
 
 def is_closed(faces) -> bool:
     """True when every edge is shared by exactly two faces (watertight, manifold edges)."""
-    _, counts = _edge_counts(faces)
+    _, counts = edge_use_counts(faces)
     return bool(len(counts)) and bool((counts == 2).all())
 
 

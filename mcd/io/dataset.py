@@ -269,7 +269,7 @@ def write_ply(
     if colors is not None:
         props += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     vert = np.empty(n, dtype=props)
-    vert["x"], vert["y"], vert["z"] = np.asarray(vertices, np.float64 if double else np.float32).T
+    vert["x"], vert["y"], vert["z"] = np.asarray(vertices, kind).T
     header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
     header += [f"property {name} {p}" for p in "xyz"]
     if colors is not None:

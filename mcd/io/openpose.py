@@ -58,6 +58,12 @@ def _point_name(field: str, i: int, count: int) -> str:
     return f"{field}[{i}]" + (f" ({BODY25_NAMES[i]})" if count == NUM_BODY25 else "")
 
 
+def confident_outside(keypoints: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(K,) bool: keypoints (K, 3) with confidence > 0 outside the image [-0.5, W - 0.5] x [-0.5, H - 0.5]."""
+    x, y, conf = keypoints[:, 0], keypoints[:, 1], keypoints[:, 2]
+    return (conf > 0) & ((x < -0.5) | (x > width - 0.5) | (y < -0.5) | (y > height - 0.5))
+
+
 def validate_keypoints(
     keypoints: np.ndarray,
     width: int | None,
@@ -90,7 +96,7 @@ def validate_keypoints(
         raise DatasetFormatError(source, _point_name(field, i, len(keypoints)), "confidence in [0, 1]", f"{conf[i]}")
     if width is not None and height is not None:
         x, y = keypoints[:, 0], keypoints[:, 1]
-        outside = (conf > 0) & ((x < -0.5) | (x > width - 0.5) | (y < -0.5) | (y > height - 0.5))
+        outside = confident_outside(keypoints, width, height)
         if outside.any():
             i = int(np.flatnonzero(outside)[0])
             raise DatasetFormatError(
@@ -184,9 +190,7 @@ def read_frame_keypoints(path: str | os.PathLike, image_size: tuple[int, int]) -
     Malformed files and NaN/inf still raise DatasetFormatError.
     """
     body = read_openpose_person(path).body.copy()
-    width, height = image_size
-    x, y, conf = body[:, 0], body[:, 1], body[:, 2]
-    outside = (conf > 0) & ((x < -0.5) | (x > width - 0.5) | (y < -0.5) | (y > height - 0.5))
+    outside = confident_outside(body, *image_size)
     body[outside, 2] = 0.0
     return FrameKeypoints(keypoints=body, outside=int(outside.sum()))
 
@@ -227,6 +231,6 @@ def write_openpose_json(
 
 
 __all__ = [
-    "BODY25_NAMES", "OPENPOSE_JSON_VERSION", "FrameKeypoints", "OpenPosePerson", "read_frame_keypoints",
+    "BODY25_NAMES", "OPENPOSE_JSON_VERSION", "FrameKeypoints", "confident_outside", "OpenPosePerson", "read_frame_keypoints",
     "read_openpose_json", "read_openpose_people", "read_openpose_person", "validate_keypoints", "write_openpose_json",
 ]

@@ -193,15 +193,12 @@ def scan_parts(vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> n
     """(N,) int32 part ids of a scan: the connected components of its faces, coincident vertices of
     the same label (N,) joined first (``clean_mesh``'s merge), so that a crack does not split an
     object and a sofa resting on the floor is not joined to it."""
-    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from mcd.geometry.mesh import clean_mesh
+    from mcd.geometry.mesh import clean_mesh, vertex_adjacency
 
     merged = clean_mesh(vertices, faces, drop_unreferenced=False, groups=labels).vertex_map  # no -1: all kept
-    n = int(merged.max()) + 1
-    edges = merged[faces][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    adj = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    adj = vertex_adjacency(merged[faces], int(merged.max()) + 1)
     return connected_components(adj, directed=False)[1][merged].astype(np.int32)
 
 

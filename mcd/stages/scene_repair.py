@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from mcd.geometry.mesh import boundary_edges, check_mesh, clean_mesh, nonmanifold_edges, vertex_adjacency
+from mcd.geometry.mesh import check_mesh, clean_mesh, edge_use_counts, vertex_adjacency
 from mcd.io.structures import SceneMesh
 
 __all__ = ["SceneRepair", "SceneRepairWarning", "part_name", "repair_scene"]
@@ -90,7 +90,8 @@ def repair_scene(scene: SceneMesh, where: str) -> SceneRepair:
     recomputed = bool((face_parts != face_parts[:, :1]).any())
     if recomputed:
         part_ids = _components(faces, clean.vertex_source[clean.vertex_map])
-    bad = nonmanifold_edges(faces)
+    edges, uses = edge_use_counts(faces)  # once for both kinds of bad edge
+    bad = edges[uses > 2]
     deformable = np.asarray(scene.deformable, dtype=bool)
     rigid = [int(p) for p in np.unique(part_ids[bad[:, 0]]) if deformable[part_ids == p].any()]
     repaired = scene
@@ -98,7 +99,7 @@ def repair_scene(scene: SceneMesh, where: str) -> SceneRepair:
         repaired = dataclasses.replace(scene, faces=faces, part_ids=part_ids,
                                        deformable=deformable & ~np.isin(part_ids, rigid))
     names = tuple(part_name(repaired, p) for p in rigid)
-    open_edges = np.concatenate([boundary_edges(faces), bad])
+    open_edges = np.concatenate([edges[uses == 1], bad])
     result = SceneRepair(scene=repaired, n_merged_vertices=clean.n_merged_vertices,
                          n_degenerate_faces=clean.n_degenerate_faces, n_duplicate_faces=clean.n_duplicate_faces,
                          n_nonmanifold_edges=len(bad), rigid_parts=names,
