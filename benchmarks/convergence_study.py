@@ -27,7 +27,10 @@ Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/convergence_study.py [--types
        [--doc docs/ground-truth-convergence.md] [--plot docs/img/convergence.png]
 
 ``--render A.json B.json`` prints the tables of earlier runs. ``--levels`` replaces an axis' levels, e.g. ``--levels thickness=0.2,0.1,0.05``; ``--base`` refines from
-other settings than the shipped ones, e.g. ``--base mjcf.dof=quadratic``.
+other settings than the shipped ones, e.g. ``--base mjcf.dof=quadratic``, or
+``--base mjcf.grid_pins=contact`` to hold an interpolated flex's grid only where its part's
+pinned tet nodes are (the beanbag's floor footprint) instead of on its whole pinned faces
+(``synth.physics.config.MjcfOptions``).
 """
 from __future__ import annotations
 
@@ -213,7 +216,8 @@ def main() -> None:
     ap.add_argument("--types", nargs="*", default=list(TYPES), choices=TYPES)
     ap.add_argument("--axes", nargs="*", default=list(AXES), choices=list(AXES))
     ap.add_argument("--levels", nargs="*", default=[], help="axis=v1,v2,... from coarse to fine")
-    ap.add_argument("--base", nargs="*", default=[], help="path=value settings refined from, e.g. mjcf.dof=quadratic")
+    ap.add_argument("--base", nargs="*", default=[],
+                    help="path=value settings refined from, e.g. mjcf.dof=quadratic, mjcf.grid_pins=contact")
     ap.add_argument("--frames", type=int, default=4)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--render", type=Path, nargs="*", help="print the tables of saved --json files, simulate nothing")

@@ -31,13 +31,14 @@ from mcd.contacts import (
     temporal_mean,
 )
 from mcd.stages.config import Stage1Config
-from mcd.stages.inputs import check_scene_scale
+from mcd.stages.inputs import check_scene_scale, confident_keypoints
 from mcd.stages.stage1 import Stage1Result, fit_stage1
 from mcd.stages.raycast_contacts import world_to_camera_scene
 from mcd.stages.report import FrameReport, merge_reports
 from mcd.stages.scene_repair import SceneRepair, repair_scene
 from mcd.stages.start_perturbation import InitPerturbation, perturb_start_params, start_rng
 from mcd.stages.stage2 import run_stage2
+from mcd.stages.stage2_start import realigned_start
 from mcd.stages.stage2_result import Stage2Result
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.stage3 import run_stage3
@@ -57,10 +58,10 @@ class BodyModelConfig(DictConfig):
 class ContactsConfig(DictConfig):
     """The body-centric contact estimator: ``kind`` one of ``mcd.contacts.ESTIMATORS``.
 
-    temporal_window: the default estimator's probabilities are averaged over this many frames on
-        either side (:func:`mcd.contacts.temporal_mean`; 0: per frame), 2: Stage 1's poses jitter from
-        frame to frame while contacts change slowly (docs/method.md). The oracles are left as
-        configured.
+    temporal_window: the estimator's probabilities are averaged over this many frames on either
+        side (:func:`mcd.contacts.temporal_mean`; 0: per frame), 2: Stage 1's poses jitter from
+        frame to frame while contacts change slowly, and a label that a detector gets wrong in one
+        frame is outvoted by its neighbours (docs/method.md). The exact ``oracle`` is left as it is.
     """
 
     kind: str = field(default="default", metadata=choices(*ESTIMATORS))
@@ -180,7 +181,7 @@ def estimate_contacts(inputs: FitInputs, cfg: FitConfig, params: BodyParams) -> 
     with torch.no_grad():
         body = inputs.body_model(params)
     probs = estimator.estimate(body, inputs.gravity_cam).detach().cpu().numpy()
-    if c.kind == "default" and c.temporal_window:
+    if c.kind != "oracle" and c.temporal_window:
         probs = temporal_mean(probs, c.temporal_window).astype(probs.dtype)
     return probs
 
@@ -191,6 +192,22 @@ def run_smplifyx(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     out = _stage1_output(s1)
     out.body_contacts = contact_labels(estimate_contacts(inputs, cfg, s1.params))
     return out
+
+
+def _stage2_start(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result) -> Stage1Result:
+    """Stage 1 realigned onto the image as Stage 2 starts (``Stage2Config.realign_iterations``), before
+    the contacts are estimated: a posture-based estimator judges a body turned away from the image by
+    its wrong posture (a seated start turned 60 deg got no contact at all)."""
+    c = cfg.stage2
+    if not c.realign_iterations:
+        return s1
+    model = inputs.body_model.fitting_model(c.fit_resolution)
+    dt = model.dtype
+    kp = confident_keypoints(torch.as_tensor(inputs.keypoints, dtype=dt), c.energy.keypoint_min_confidence)
+    params = realigned_start(model, s1.params, kp, torch.as_tensor(inputs.K, dtype=dt),
+                             torch.as_tensor(inputs.dist, dtype=dt), c.realign_iterations, c.energy.rho_px,
+                             c.realign_min_gain)
+    return replace(s1, params=params)
 
 
 def _stage2(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result, probs: np.ndarray) -> Stage2Result:
@@ -212,6 +229,7 @@ def run_mcd_s1s2(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
     """MoCapDeform Stages 1 + 2: raycast scene contacts fix the global pose."""
     s1 = _stage1(inputs, cfg)
     start = time.perf_counter()
+    s1 = _stage2_start(inputs, cfg, s1)
     probs = estimate_contacts(inputs, cfg, s1.params)
     out = _stage2_output(s1, _stage2(inputs, cfg, s1, probs), probs)
     out.stage_seconds["contacts"] = time.perf_counter() - start - out.stage_seconds["stage2"]
@@ -222,6 +240,7 @@ def _refined(inputs: FitInputs, cfg: FitConfig, refine: Callable, stage: str) ->
     """Stages 1 + 2, then ``refine(s2, probs)`` (a Stage3Result), reported under ``stage``."""
     s1 = _stage1(inputs, cfg)
     start = time.perf_counter()
+    s1 = _stage2_start(inputs, cfg, s1)
     probs = estimate_contacts(inputs, cfg, s1.params)
     s2 = _stage2(inputs, cfg, s1, probs)
     out = _stage2_output(s1, s2, probs)

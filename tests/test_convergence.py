@@ -1,11 +1,12 @@
-"""synth.physics: the convergence measure of the ground truth, the MuJoCo arena bound and the
-balance certificate.
+"""synth.physics: the convergence measure of the ground truth, the MuJoCo arena bound, the
+balance certificate and the background-grid pins of interpolated flexes.
 
 Oracles: closed-form displacements, a square support polygon, and MuJoCo itself (a model whose
-default arena overflows steps with the bound).
+default arena overflows steps with the bound; the grid nodes a compiled flex holds fixed).
 """
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -13,9 +14,10 @@ from mcd.body import load_body_model
 from mcd.tolerances import GT_CONVERGENCE_ABS, GT_CONVERGENCE_REL
 from synth.motion import MotionAnchor, make_motion
 from synth.physics.certificate import ContactForces, balance
-from synth.physics.config import SimConfig
+from synth.physics.config import MjcfOptions, SimConfig
 from synth.physics.convergence import MOVED_DISTANCE, STUDIED, surface_change
-from synth.physics.mjcf import part_cellcount
+from synth.physics.mjcf import (compile_scene, contact_pinned_grid_nodes, flex_id, part_cellcount, scene_to_mjcf,
+                                warning_counts)
 from synth.physics.simulate import simulate_sequence
 from synth.scenes import build_scene, default_recipe
 
@@ -60,6 +62,69 @@ def test_surface_change_tolerance_and_errors():
         surface_change(rest, coarse[:-1], fine, soft)
     with pytest.raises(ValueError, match="soft"):
         surface_change(rest, coarse, fine, soft[:-1])
+
+
+def _pinned_grid_nodes(model, part, options):
+    """(nx, ny, nz) bool: the background-grid nodes of ``part``'s compiled flex that MuJoCo holds
+    fixed (attached to the part's static frame body instead of a body of their own)."""
+    fid = flex_id(model, part)
+    adr, num = model.flex_nodeadr[fid], model.flex_nodenum[fid]
+    frame = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{part.name}_frame")
+    shape = tuple(options.order * c + 1 for c in part_cellcount(part, options))
+    assert num == np.prod(shape)
+    return (model.flex_nodebodyid[adr:adr + num] == frame).reshape(shape)
+
+
+def test_contact_grid_pins_hold_the_beanbag_footprint():
+    """``grid_pins="contact"`` holds the beanbag's grid on its floor footprint only; the shipped
+    "face" holds the whole bottom plane of the grid, also under the rim that curves off the floor."""
+    build = build_scene(default_recipe("beanbag", occluders=False), edge_length=0.03)
+    (part,) = build.soft_parts
+    face_o, contact_o = MjcfOptions(), MjcfOptions(grid_pins="contact")
+    face = _pinned_grid_nodes(compile_scene(scene_to_mjcf(build, face_o)).model, part, face_o)
+    model, data = compile_scene(scene_to_mjcf(build, contact_o))
+    contact = _pinned_grid_nodes(model, part, contact_o)
+    mask = contact_pinned_grid_nodes(part, contact_o)
+    assert mask.shape == face.shape and (contact[mask]).all()  # MuJoCo holds every node asked for
+    assert (face[:, :, 0]).all()  # "face": the whole bottom plane
+    # Beyond the mask MuJoCo pins only nodes it pins itself under "face" too (nodes of empty cells
+    # alone), and the mask lies on the bottom plane: no node above the floor is held by it.
+    assert not (contact & ~mask & ~face).any() and not mask[:, :, 1:].any()
+    assert contact[:, :, 0].sum() < 0.75 * face[:, :, 0].sum()
+    # Heights: the tet nodes the floor holds lie within the recipe's pin height of it, and every
+    # held grid node lies within one cell (horizontally) of one of them, at floor height.
+    lo, hi = part.tet.nodes.min(axis=0), part.tet.nodes.max(axis=0)
+    cells = np.array(part_cellcount(part, contact_o))
+    held = part.tet.nodes[part.pinned_nodes]
+    assert held[:, 2].max() <= 0.02 + 1e-9 and lo[2] == 0.0
+    ijk = np.argwhere(mask)
+    xyz = lo + ijk / cells * (hi - lo)
+    assert np.allclose(xyz[:, 2], 0.0)
+    gap = np.abs(xyz[:, None, :2] - held[None, :, :2]).max(axis=2).min(axis=1)
+    assert (gap <= ((hi - lo) / cells)[:2].max() + 1e-9).all()
+    # ...and every cell with a held tet node has its four bottom nodes held.
+    cell = np.clip(np.floor((held - lo) / (hi - lo) * cells).astype(int), 0, cells - 1)
+    for i, j, _ in np.unique(cell, axis=0):
+        assert mask[i:i + 2, j:j + 2, 0].all()
+    for _ in range(10):
+        mujoco.mj_step(model, data)
+    assert not any(warning_counts(data).values())
+
+
+@pytest.mark.parametrize("furniture_type", ["stool", "sofa"])
+def test_contact_grid_pins_on_box_parts_are_the_face(furniture_type):
+    """On a cushion every cell along a pinned face holds pinned tet nodes: "contact" pins what
+    "face" pins, and the scene compiles and steps without MuJoCo warnings."""
+    build = build_scene(default_recipe(furniture_type, occluders=False), edge_length=0.03)
+    face_o, contact_o = MjcfOptions(), MjcfOptions(grid_pins="contact")
+    face_model = compile_scene(scene_to_mjcf(build, face_o)).model
+    model, data = compile_scene(scene_to_mjcf(build, contact_o))
+    for part in build.soft_parts:
+        assert (_pinned_grid_nodes(model, part, contact_o) == _pinned_grid_nodes(face_model, part, face_o)).all()
+    for _ in range(10):
+        mujoco.mj_step(model, data)
+    assert not any(warning_counts(data).values())
+    assert np.isfinite(data.qpos).all()
 
 
 def _forces(points, forces):

@@ -362,6 +362,71 @@ def test_noisy_fit_accuracy(low):
     assert np.all(res.reprojection_px < 5.0)
 
 
+def test_detection_noise_estimate_recovers_iid_noise_on_a_smooth_motion():
+    from mcd.stages.keypoints import detection_noise_px
+
+    rng = np.random.default_rng(4)
+    t = np.arange(40)[:, None, None]
+    clean = np.concatenate([200 + 30 * np.sin(0.05 * t + np.arange(25)[None, :, None] * [1.0, 0.5]),
+                            np.ones((40, 25, 1))], -1)  # (T, K, 3), a slow motion
+    usable = np.ones((40, 25), bool)
+    assert detection_noise_px(clean, usable) < 0.1
+    for sigma in (2.0, 10.0):
+        noisy = clean.copy()
+        noisy[..., :2] += sigma * rng.standard_normal((40, 25, 2))
+        assert detection_noise_px(noisy, usable) == pytest.approx(sigma, rel=0.08)
+    assert detection_noise_px(clean[:2], usable[:2]) is None  # no three consecutive frames
+
+
+def test_noise_scaled_config_closed_form():
+    from mcd.stages.stage1 import noise_scaled_config
+
+    cfg = Stage1Config(noise_reference_px=4.0, max_prior_scale=16.0)
+    assert noise_scaled_config(cfg, 3.0) == (cfg, 1.0) and noise_scaled_config(cfg, None) == (cfg, 1.0)
+    scaled, scale = noise_scaled_config(cfg, 8.0)
+    assert scale == 4.0
+    for a, b in zip(cfg.anneal, scaled.anneal):
+        assert (b.pose_prior_weight, b.hyperbend_weight) == (4 * a.pose_prior_weight, 4 * a.hyperbend_weight)
+        assert (b.shape_prior_weight, b.iterations) == (a.shape_prior_weight, a.iterations)
+    assert noise_scaled_config(cfg, 40.0)[1] == 16.0  # capped
+    off = Stage1Config(noise_reference_px=None)
+    assert noise_scaled_config(off, 40.0) == (off, 1.0)
+
+
+def test_depth_anchor_term_closed_form(low):
+    from mcd.stages.pose_steps import CandidateEnergy
+
+    view = synthetic_view(["seated", "standing"], seed=23)
+    cfg = Stage1Config(depth_anchor_weight=250.0)
+    prior = low.pose_prior().to(low.dtype)
+    free = torch.as_tensor(low.pose_index(list(prior.joint_names)), dtype=torch.long)
+    kp = torch.as_tensor(view.keypoints, dtype=low.dtype)
+    R0 = torch.eye(3, dtype=low.dtype).expand(2, 3, 3)
+    problem = CandidateEnergy(low, prior, free, kp, torch.as_tensor(view.K, dtype=low.dtype),
+                              torch.as_tensor(view.dist, dtype=low.dtype), R0, cfg, per_frame_shape=True)
+    x = problem.pack(torch.zeros(2, 3), torch.tensor([[0.1, 0.0, 1.0], [0.0, 0.2, 1.2]]),
+                     torch.zeros(2, len(free), 3), low.default_shape().expand(2, -1)).to(low.dtype)
+    rows, step = torch.arange(2), cfg.anneal[-1]
+    free_energy = problem.energy(x, rows, step)
+    problem.depth_anchor = torch.tensor([0.9, 1.5], dtype=low.dtype)
+    torch.testing.assert_close(problem.energy(x, rows, step) - free_energy,
+                               250.0 * torch.tensor([0.1, -0.3], dtype=low.dtype).square())
+    torch.testing.assert_close(problem.subset(torch.tensor([1])).depth_anchor, problem.depth_anchor[1:])
+
+
+@pytest.mark.slow
+def test_depth_anchor_keeps_noisy_bodies_from_drifting_toward_the_camera(low):
+    """At 15 px detection noise the weak-prior steps pull an unanchored body nearer the camera."""
+    view = synthetic_view(["seated", "standing", "seated", "lying", "seated", "standing"], seed=31, noise_px=15.0)
+    depth_err = {}
+    for w in (0.0, 1.0e4):
+        res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low,
+                         dataclasses.replace(FAST, depth_anchor_weight=w))
+        depth_err[w] = float((res.params.transl[:, 2] / view.params.transl[:, 2] - 1.0).abs().mean())
+    # measured: 0.27 unanchored, 0.22 anchored
+    assert depth_err[1.0e4] < depth_err[0.0] - 0.03, depth_err
+
+
 def test_fit_is_deterministic_and_fits_per_frame_shapes(low):
     view = synthetic_view(["seated", "standing"], seed=22, noise_px=2.0)
     tiny = Stage1Config(camera_iterations=5, anneal=(AnnealStep(100.0, 10.0, 3.0, 5),), shape_mode="per_frame")

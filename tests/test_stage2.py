@@ -32,7 +32,8 @@ from mcd.stages.raycast_contacts import (
 )
 from mcd.stages.stage1 import Stage1Result
 from mcd.stages.stage2 import run_stage2
-from mcd.stages.stage2_start import rescaled_start, sequence_depth_ratio, temporal_outliers
+from mcd.stages.start_perturbation import perturb_start_params
+from mcd.stages.stage2_start import interpolated_offsets, realigned_start, rescaled_start, sequence_depth_ratio, temporal_outliers
 from mcd.stages.stage2_config import Stage2Config
 from mcd.energy.weights import EnergyWeights
 from mcd.config import config_from_dict
@@ -270,6 +271,23 @@ def test_frame_seen_only_through_a_body_gap_uses_the_sequence_depth_ratio():
     np.testing.assert_allclose(seq[1].points[:, 2], 2.6, atol=1e-5)
 
 
+def test_clusters_asking_for_an_impossible_body_size_are_never_chosen():
+    """Mislabelled contacts on the back of a 'chest' box near the camera see a panel behind it
+    (depth ratio 2.5, and nearer the camera than the thigh's wall): the front-most-cluster rule takes
+    them, unless clusters outside the plausible range of depth ratios are excluded."""
+    chest = _grid_box([-0.1, -0.14, 0.5], [0.1, -0.08, 0.6])
+    w = box_world(extra_parts=[chest], extra_scene=[_quad(-0.3, 0.3, -0.4, -0.19, 1.5)])
+    index = SceneIndex.from_scene(w.scene_cam)
+    free = raycast_frame(w.body_v, w.body_f, w.probs, w.mask, w.K, None, index)
+    assert free.status == "ok"
+    np.testing.assert_allclose(free.points[:, 2], 1.5, atol=1e-5)
+    np.testing.assert_allclose(free.depth_ratio, 2.5, rtol=1e-4)
+    plausible = raycast_frame(w.body_v, w.body_f, w.probs, w.mask, w.K, None, index, ratio_range=(0.7, 1.4))
+    assert plausible.status == "ok" and len(plausible.points) > 20
+    np.testing.assert_allclose(plausible.points[:, 2], 2.6, atol=1e-5)
+    np.testing.assert_allclose(plausible.depth_ratio, 1.0, atol=1e-5)
+
+
 def test_rays_through_vertices_are_rays_through_their_undistorted_pixels():
     """The raycast casts along v / |v|; that is the ray through the vertex's distorted pixel."""
     rng = np.random.default_rng(0)
@@ -486,13 +504,39 @@ def test_stage2_config_round_trip():
         Stage2Config.from_dict({"obs_wieght": 1.0})
 
 
+@pytest.mark.parametrize("degrees", [30.0, 60.0])
+def test_a_turned_start_is_realigned_onto_the_image(seated: SeatedScene, degrees):
+    """The Stage-1 body turned about its root, or moved 0.2 m: the realignment turns it back, or back
+    onto its image position at the depth it was given (the hits fix depth), pose and shape untouched."""
+    s = seated
+    dt = s.model.dtype
+    kp, K = torch.as_tensor(s.keypoints, dtype=dt), torch.as_tensor(s.K, dtype=dt)
+    turned = perturb_start_params(s.stage1, degrees, 0.0, np.random.default_rng(7))
+    back = realigned_start(s.model, turned, kp, K, None, 30, 100.0, 0.5)
+    R = roma.rotvec_to_rotmat(torch.stack([back.global_orient[0], s.stage1.global_orient[0].to(dt)]))
+    assert np.degrees(float(roma.rotmat_geodesic_distance(R[0], R[1]))) < 2.0
+    assert torch.equal(back.pose, turned.pose) and torch.equal(back.shape, turned.shape)
+    moved = perturb_start_params(s.stage1, 0.0, 0.2, np.random.default_rng(7))
+    back = realigned_start(s.model, moved, kp, K, None, 30, 100.0, 0.5)
+    with torch.no_grad():
+        root, root1, root_moved = (s.model(p).joints[0, 0].to(dt) for p in (back, s.stage1, moved))
+    np.testing.assert_allclose(float(root[2]), float(root_moved[2]), rtol=1e-5)
+    def off_ray(r):  # distance from the Stage-1 root's ray, in normalised image coordinates (~rad)
+        return float((r[:2] / r[2] - root1[:2] / root1[2]).norm())
+
+    assert off_ray(root) < 0.02 < off_ray(root_moved)
+    # A start at its best fit (the realigned one) is kept exactly: E_J cannot halve again.
+    again = realigned_start(s.model, back, kp, K, None, 30, 100.0, 0.5)
+    assert torch.equal(again.transl, back.transl) and torch.equal(again.global_orient, back.global_orient)
+
+
 def test_temporal_orientation_term_ignores_rotation_vector_wrapping(seated: SeatedScene):
     """Two frames with the same rotation written as w and w (1 - 2 pi / |w|): no orientation change."""
     s = seated
     params = s.stage1.index([0, 0])
     w = params.global_orient[0]
     params.global_orient[1] = w * (1 - 2 * np.pi / w.norm())
-    cfg = Stage2Config(transl_iterations=0, full_iterations=0)
+    cfg = Stage2Config(realign_iterations=0, transl_iterations=0, full_iterations=0)  # the term as given
     two = (np.repeat(s.keypoints, 2, 0), np.repeat(s.masks, 2, 0), np.repeat(s.probs, 2, 0))
     res = run_stage2(params, *two, s.scene_cam, s.K, None, s.model, cfg)
     assert res.losses["temporal_orient"][1] < 1e-6
@@ -572,3 +616,29 @@ def test_temporal_outliers_flag_an_isolated_jump_only():
     np.testing.assert_array_equal(np.flatnonzero(temporal_outliers(transl, usable, 2, 0.15)), [4])
     usable[[3, 5, 6]] = False  # too few usable neighbours left to judge frame 4
     assert not temporal_outliers(transl, usable, 1, 0.15)[4]
+    usable[:] = True
+    np.testing.assert_array_equal(np.flatnonzero(temporal_outliers(transl, usable, 2, 0.15, 3.0)), [4])
+
+
+def test_temporal_outliers_keep_a_uniformly_scattered_sequence():
+    """Every start up to 10 % off in depth (noisy detections): no frame stands out, none falls back."""
+    rng = np.random.default_rng(3)
+    transl = np.zeros((10, 3))
+    transl[:, 2] = 3.5 * (1.0 + rng.uniform(-0.1, 0.1, 10))
+    usable = np.ones(10, bool)
+    assert temporal_outliers(transl, usable, 2, 0.15).sum() >= 3  # the absolute bound alone drops them
+    assert not temporal_outliers(transl, usable, 2, 0.15, 3.0).any()
+    transl[6, 2] += 2.0  # one frame 2 m off still does
+    np.testing.assert_array_equal(np.flatnonzero(temporal_outliers(transl, usable, 2, 0.15, 3.0)), [6])
+
+
+def test_interpolated_offsets_closed_form():
+    offset = np.array([[0.0, 0, 0], [9, 9, 9], [1.0, 2, 3], [9, 9, 9], [9, 9, 9], [4.0, 5, 0], [9, 9, 9]])
+    known = np.array([False, False, True, False, False, True, False])
+    out = interpolated_offsets(offset, known)
+    np.testing.assert_allclose(out[[0, 1]], [[1, 2, 3]] * 2)  # held before the first known frame
+    np.testing.assert_allclose(out[3], [2, 3, 2])  # a third of the way from frame 2 to frame 5
+    np.testing.assert_allclose(out[4], [3, 4, 1])
+    np.testing.assert_allclose(out[6], [4, 5, 0])  # held after the last
+    np.testing.assert_array_equal(out[known], offset[known])
+    np.testing.assert_array_equal(interpolated_offsets(offset, np.zeros(7, bool)), offset)

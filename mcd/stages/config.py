@@ -65,6 +65,21 @@ class Stage1Config(DictConfig):
         the coarse "low" one is the default: Stage 1 needs only keypoints.
     default_depth_m: depth of a frame whose torso gives no depth cue and no other frame does either.
     poor_fit_px: frames whose mean reprojection error exceeds this are flagged "poor_fit".
+    depth_anchor_weight: pull (px^2 per unit of log depth squared) of each frame's root depth toward
+        where the hypothesis steps left it, during the later, weaker-prior steps. Depth is barely
+        observable from keypoints: once the prior weakens, a body brought nearer the camera can
+        fold its limbs toward it and chase the detections' noise, so without the pull the
+        depth drifts toward the camera (measured on ``quick``'s two sequences: 2-7 % nearer on clean
+        detections, about half the depth at 10 px noise; with the pull, PJE of Stage 1 alone
+        494 -> 373 mm clean and 1,477 -> 691 mm at 10 px). 1e4: a 10 % depth change costs
+        100 px^2, about four keypoints 5 px off. 0 switches it off.
+    noise_reference_px: detections noisier than this (``mcd.stages.keypoints.detection_noise_px``,
+        per axis) get pose and hyperbend prior weights scaled by (noise / noise_reference_px)^2, at
+        most ``max_prior_scale``: the anneal's weights balance px^2 residuals of detections a few px
+        off, and with noisier ones the limbs chase the noise (on ``quick`` at 10 px, prior x12 took
+        PA-PJE of Stage 1 from 154 to 116 mm). 4.5 px: above what clean generated detections read
+        (2-4.3 px, motion included), so they are unchanged. None switches it off.
+    max_prior_scale: the most the noise may scale the prior weights.
     torch_threads: torch intra-op threads during the fit (restored afterwards); None leaves torch's
         setting. The fit's tensors are small, so more threads mostly add synchronisation; 1 is the
         default (``benchmarks/bench_stage1.py --threads N`` measures it).
@@ -87,6 +102,9 @@ class Stage1Config(DictConfig):
     fit_resolution: Literal["low", "full"] = "low"
     default_depth_m: float = field(default=3.0, metadata=bounds(0.0, lo_open=True))
     poor_fit_px: float = field(default=25.0, metadata=bounds(0.0, lo_open=True))
+    depth_anchor_weight: float = field(default=1.0e4, metadata=bounds(0.0))
+    noise_reference_px: float | None = field(default=4.5, metadata=bounds(0.0, lo_open=True))
+    max_prior_scale: float = field(default=16.0, metadata=bounds(1.0))
     torch_threads: int | None = field(default=1, metadata=bounds(1))
 
     def __post_init__(self) -> None:

@@ -1,4 +1,5 @@
-"""Input checks of Stage 1: BODY_25 detections and the pinhole camera (OpenCV conventions).
+"""Input checks of Stage 1: BODY_25 detections and the pinhole camera (OpenCV conventions);
+the detections' noise level.
 
 Shapes: T frames, K = 25 BODY_25 keypoints.
 """
@@ -65,3 +66,25 @@ def check_camera(K, dist, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tenso
         raise ValueError(f"K, dist: expected finite values and positive focal lengths, got K = {K.tolist()}")
     return K.to(dtype), dist.to(dtype)
 
+
+
+#: Median length of a 2D vector of two N(0, 6 sigma^2) coordinates (a Rayleigh of scale sqrt(6) sigma),
+#: in units of sigma: the second difference over time of a keypoint with i.i.d. noise sigma per axis.
+_SECOND_DIFFERENCE_MEDIAN = float(np.sqrt(6.0) * np.sqrt(2.0 * np.log(2.0)))
+
+
+def detection_noise_px(keypoints: np.ndarray, usable: np.ndarray, min_samples: int = 10) -> float | None:
+    """Robust per-axis noise sigma (px) of a sequence's detections, from their second differences in time.
+
+    keypoints: (T, K, 3); usable: (T, K) bool. Every keypoint usable in three consecutive frames gives
+    one second difference x[t+1] - 2 x[t] + x[t-1]; for detections of i.i.d. noise sigma per axis on a
+    motion smooth at the frame rate, its length has median 2.88 sigma. Motion adds to it (clean
+    generated detections read 2-4 px), so this is an upper bound. None with fewer than
+    ``min_samples`` differences (fewer than three frames).
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    ok = usable[2:] & usable[1:-1] & usable[:-2]
+    if ok.sum() < min_samples:
+        return None
+    d = kp[2:, :, :2] - 2.0 * kp[1:-1, :, :2] + kp[:-2, :, :2]
+    return float(np.median(np.linalg.norm(d[ok], axis=-1)) / _SECOND_DIFFERENCE_MEDIAN)

@@ -42,6 +42,7 @@ class CandidateEnergy:
         self.per_frame_shape = per_frame_shape
         self.neutral = model.default_shape().to(model.dtype)
         self.shared_shape: torch.Tensor | None = None  # (1, S) when the shape is shared
+        self.depth_anchor: torch.Tensor | None = None  # (N,) log depths the later steps are pulled toward
         self.n_pose = 6 + 3 * len(free)
 
     def subset(self, rows: torch.Tensor) -> "CandidateEnergy":
@@ -49,6 +50,7 @@ class CandidateEnergy:
         out = CandidateEnergy(self.model, self.prior, self.free, self.kp[rows], self.K, self.dist, self.R0[rows],
                               self.cfg, self.per_frame_shape)
         out.shared_shape = self.shared_shape
+        out.depth_anchor = None if self.depth_anchor is None else self.depth_anchor[rows]
         return out
 
     def pack(self, omega, root, joints, shape=None) -> torch.Tensor:
@@ -88,6 +90,8 @@ class CandidateEnergy:
         e = e + step.hyperbend_weight * hyperbend_term(pose, self.prior)
         if self.per_frame_shape:
             e = e + step.shape_prior_weight * shape_prior_term(self.shape(x), self.neutral)
+        if self.depth_anchor is not None:
+            e = e + self.cfg.depth_anchor_weight * (x[:, 5] - self.depth_anchor[rows]).square()
         return e
 
     def shared_energy(self, x, shared, step: AnnealStep) -> torch.Tensor:
@@ -180,6 +184,8 @@ def fit_rows(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame: np.n
         loss = problem.energy(x, torch.arange(N), cfg.anneal[k - 1]).numpy()
     keep = _best_per_frame(frame, loss)
     problem, x, frame, diverged = problem.subset(torch.as_tensor(keep)), x[keep], frame[keep], diverged[keep]
+    if cfg.depth_anchor_weight > 0:
+        problem.depth_anchor = x[:, 5].detach().clone()
     x, bad, _ = _anneal(problem, x, cfg.anneal[k:], cfg, memory.rows(torch.as_tensor(keep)))
     rows = torch.arange(len(frame))
     with torch.no_grad():

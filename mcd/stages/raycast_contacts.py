@@ -33,8 +33,12 @@ agrees with it. The extension keeps
 contact regions that are far apart on the body but equally consistent with one
 depth correction (seat and floor under the feet), which the paper's wide eps
 kept implicitly; small clusters and clusters at another depth (rays grazing past
-the body onto a wall behind it) are dropped. See :class:`RaycastConfig` for the
-defaults in metres.
+the body onto a wall behind it) are dropped. Stage 2 also passes the depth ratios
+a body of the model can have (its ``rescale_range``): a cluster outside them is never
+chosen. Mislabelled contacts on the front of a seated body see the wall behind it, nearer
+the camera than the seat hidden under the thighs, and their ratio (1.7 on a ``quick``
+sofa at a 5 % label flip rate) made every frame of the sequence fall back. See
+:class:`RaycastConfig` for the defaults in metres.
 
 Shapes: T frames, V body vertices, F body faces, N scene vertices, H x W image,
 R rays of a frame, M kept hits of a frame.
@@ -229,9 +233,12 @@ def _min_points(points: np.ndarray, config: RaycastConfig) -> int:
 
 
 def _select_clusters(points: np.ndarray, ratio: np.ndarray, config: RaycastConfig, min_points: int,
-                     sequence_ratio: float | None) -> tuple[np.ndarray, int]:
+                     sequence_ratio: float | None,
+                     ratio_range: tuple[float, float] | None = None) -> tuple[np.ndarray, int]:
     """(M,) bool hits kept by DBSCAN and the cluster rule, and the number of clusters.
 
+    Clusters whose depth ratio lies outside ``ratio_range`` (when given) ask for a body size no
+    shape has: they are rays past mislabelled vertices onto the scene behind, and are never chosen.
     The reference cluster is the one nearest the camera among the large ones, preferring those whose
     depth ratio agrees with sequence_ratio (within ``sequence_ratio_tolerance``) when given, else those
     within ``sequence_reject_tolerance``, else none; every dense cluster whose ratio agrees with the
@@ -244,6 +251,8 @@ def _select_clusters(points: np.ndarray, ratio: np.ndarray, config: RaycastConfi
     ratios = [float(np.median(ratio[labels == c])) for c in range(n_clusters)]
     dense = [c for c in range(n_clusters) if sizes[c] >= min_points]
     large = [c for c in dense if sizes[c] >= config.min_cluster_fraction * len(points)]
+    if ratio_range is not None:
+        large = [c for c in large if ratio_range[0] <= ratios[c] <= ratio_range[1]]
     if sequence_ratio is not None:
         def within(tolerance):
             return [c for c in large if abs(ratios[c] - sequence_ratio) <= tolerance * sequence_ratio]
@@ -341,7 +350,8 @@ def _cast(v, f, probs, mask, K, dist, scene_index: SceneIndex, cfg: RaycastConfi
     return _Cast("ok", counts, ids, uv, t_vertex, hits, direct)
 
 
-def _select(c: _Cast, cfg: RaycastConfig, sequence_ratio: float | None) -> FrameHits:
+def _select(c: _Cast, cfg: RaycastConfig, sequence_ratio: float | None,
+            ratio_range: tuple[float, float] | None = None) -> FrameHits:
     """One hit per ray of a cast frame (see the module docstring), denoised."""
     counts = dict(c.counts)
     if c.status != "ok":
@@ -354,7 +364,7 @@ def _select(c: _Cast, cfg: RaycastConfig, sequence_ratio: float | None) -> Frame
     kept = np.zeros(len(d_rays), dtype=bool)
     if len(d_rays):
         min_points = _min_points(d_points, cfg)
-        kept, n_clusters = _select_clusters(d_points, d_ratio, cfg, min_points, sequence_ratio)
+        kept, n_clusters = _select_clusters(d_points, d_ratio, cfg, min_points, sequence_ratio, ratio_range)
         counts["min_points"], counts["n_clusters"], counts["clustered"] = min_points, n_clusters, int(kept.sum())
     if kept.any():
         s_star = float(np.median(d_ratio[kept]))
@@ -400,7 +410,8 @@ def _select(c: _Cast, cfg: RaycastConfig, sequence_ratio: float | None) -> Frame
 
 
 def raycast_frame(vertices, faces, contact_probs, person_mask, K, dist, scene_index: SceneIndex,
-                  config: RaycastConfig | None = None, sequence_ratio: float | None = None) -> FrameHits:
+                  config: RaycastConfig | None = None, sequence_ratio: float | None = None,
+                  ratio_range: tuple[float, float] | None = None) -> FrameHits:
     """Scene contacts of one frame.
 
     vertices: (V, 3) Stage-1 body, camera frame; faces: (F, 3) body faces;
@@ -410,16 +421,19 @@ def raycast_frame(vertices, faces, contact_probs, person_mask, K, dist, scene_in
     the reference cluster is sought first among the clusters that agree with it, and a frame with
     no kept direct hit matches its gap rays against it (it then needs ``min_points_floor`` of them,
     and its counts carry ``sequence_ratio`` = 1); without it such a frame is "all_filtered".
+    ratio_range: (lo, hi) depth ratios a contact cluster may have (e.g. Stage 2's ``rescale_range``);
+    clusters outside it are not chosen. None: any.
     """
     if not isinstance(scene_index, SceneIndex):
         raise TypeError(f"scene_index: expected a SceneIndex, got {type(scene_index).__name__}")
     cfg = RaycastConfig() if config is None else config
     v, f, probs, mask, K, dist = _check_frame_inputs(vertices, faces, contact_probs, person_mask, K, dist)
-    return _select(_cast(v, f, probs, mask, K, dist, scene_index, cfg), cfg, sequence_ratio)
+    return _select(_cast(v, f, probs, mask, K, dist, scene_index, cfg), cfg, sequence_ratio, ratio_range)
 
 
 def raycast_contacts(vertices, faces, contact_probs, person_masks, K, dist, scene_index: SceneIndex,
-                     config: RaycastConfig | None = None) -> list[FrameHits]:
+                     config: RaycastConfig | None = None,
+                     ratio_range: tuple[float, float] | None = None) -> list[FrameHits]:
     """Scene contacts of T frames.
 
     Two rounds over the cast rays: each frame alone (the paper's rule), then again with the
@@ -430,7 +444,7 @@ def raycast_contacts(vertices, faces, contact_probs, person_masks, K, dist, scen
     body gaps gets a ratio to match them against.
 
     vertices: (T, V, 3) Stage-1 bodies, camera frame; faces: (F, 3); contact_probs: (T, V);
-    person_masks: (T, H, W) bool; K: (3, 3); dist: (5,) or None.
+    person_masks: (T, H, W) bool; K: (3, 3); dist: (5,) or None. ratio_range: see :func:`raycast_frame`.
     """
     if not isinstance(scene_index, SceneIndex):
         raise TypeError(f"scene_index: expected a SceneIndex, got {type(scene_index).__name__}")
@@ -443,9 +457,9 @@ def raycast_contacts(vertices, faces, contact_probs, person_masks, K, dist, scen
         v, f, probs, mask, K_np, dist_np = _check_frame_inputs(vertices[t], faces, contact_probs[t],
                                                                person_masks[t], K, dist)
         casts.append(_cast(v, f, probs, mask, K_np, dist_np, scene_index, cfg))
-    alone = [_select(c, cfg, None) for c in casts]
+    alone = [_select(c, cfg, None, ratio_range) for c in casts]
     ratios = [float(np.median(h.depth_ratio[~h.through_gap])) for h in alone if (~h.through_gap).any()]
     if not ratios:
         return alone
     sequence_ratio = float(np.median(ratios))
-    return [_select(c, cfg, sequence_ratio) for c in casts]
+    return [_select(c, cfg, sequence_ratio, ratio_range) for c in casts]

@@ -26,6 +26,10 @@ Steps:
    ``hypothesis_steps`` steps each frame keeps its lowest-energy start ("flipped"
    when that is another orientation). A frame that ends far above the sequence's
    median energy is refitted once from its best orientation not yet tried.
+   After the hypothesis steps each frame's root depth is pulled toward where they left it
+   (``Stage1Config.depth_anchor_weight``), and detections noisier than
+   ``Stage1Config.noise_reference_px`` (estimated from their second differences in time) get
+   stronger pose priors: with weak priors the limbs chase noise and the body drifts toward the camera.
 4. Frames without usable keypoints are skipped and filled from their neighbours
    (rotations slerped); no value is NaN.
 
@@ -50,7 +54,7 @@ from mcd.body import BodyModel, BodyParams
 from mcd.body.pose_prior import PosePrior
 from mcd.stages.config import Stage1Config
 from mcd.stages.hypotheses import rigid_fits, start_hypotheses, start_poses, start_rows
-from mcd.stages.keypoints import check_camera, check_keypoints_2d
+from mcd.stages.keypoints import check_camera, check_keypoints_2d, detection_noise_px
 from mcd.stages.pose_steps import RowFit, fit_rows
 from mcd.stages.report import FrameReport
 
@@ -62,6 +66,7 @@ FLAG_DEPTH_FALLBACK = "depth_fallback"  # no torso length visible: depth taken f
 FLAG_RETRIED = "retried"  # energy far above the sequence's median: refitted from an untried orientation
 FLAG_DIVERGED = "diverged"  # an optimisation step gave non-finite values; that step was undone
 FLAG_POOR_FIT = "poor_fit"  # mean reprojection error above ``Stage1Config.poor_fit_px``
+FLAG_NOISY_DETECTIONS = "noisy_detections"  # detections noisier than ``Stage1Config.noise_reference_px``: priors scaled
 
 
 @dataclass
@@ -75,6 +80,8 @@ class Stage1Result:
         0 for skipped frames.
     flags: T tuples of FLAG_* strings.
     timings: seconds per step ("init", "rigid", "pose", "total") and "per_frame" (total / T).
+    detection_noise_px: the detections' noise estimate (``detection_noise_px``), None when too few frames.
+    prior_scale: the factor the pose and hyperbend prior weights were scaled by for that noise.
     """
 
     params: BodyParams
@@ -82,6 +89,8 @@ class Stage1Result:
     reprojection_px: np.ndarray
     flags: list[tuple[str, ...]]
     timings: dict[str, float] = field(default_factory=dict)
+    detection_noise_px: float | None = None
+    prior_scale: float = 1.0
 
     def frame_reports(self) -> list[FrameReport]:
         """T reports: the flags, and the losses "stage1" (final energy) and "stage1_reprojection_px"."""
@@ -110,6 +119,18 @@ def _initial_shape(model: BodyModel, shape, T: int, cfg: Stage1Config) -> torch.
     if cfg.shape_mode == "per_frame":
         return s.expand(T, S).clone()
     return s.mean(0, keepdim=True)
+
+
+def noise_scaled_config(cfg: Stage1Config, noise_px: float | None) -> tuple[Stage1Config, float]:
+    """``cfg`` with its anneal's pose and hyperbend prior weights scaled for detections of noise
+    ``noise_px`` (per axis, px): by (noise / ``cfg.noise_reference_px``)^2, between 1 and
+    ``cfg.max_prior_scale``. Returns the config and the factor (1: unchanged)."""
+    if noise_px is None or cfg.noise_reference_px is None or noise_px <= cfg.noise_reference_px:
+        return cfg, 1.0
+    scale = min(cfg.max_prior_scale, (noise_px / cfg.noise_reference_px) ** 2)
+    steps = tuple(dataclasses.replace(s, pose_prior_weight=s.pose_prior_weight * scale,
+                                      hyperbend_weight=s.hyperbend_weight * scale) for s in cfg.anneal)
+    return dataclasses.replace(cfg, anneal=steps), scale
 
 
 @contextlib.contextmanager
@@ -288,6 +309,11 @@ def fit_stage1(
     free = _free_joints(model, prior, cfg)
     shape0 = _initial_shape(model, shape, T, cfg)
     flags: list[set[str]] = [set() if v else {FLAG_NO_KEYPOINTS} for v in valid]
+    noise = detection_noise_px(kp_np, usable)
+    fit_cfg, prior_scale = noise_scaled_config(cfg, noise)
+    if prior_scale > 1.0:
+        for t in fitted:
+            flags[t].add(FLAG_NOISY_DETECTIONS)
     params = model.default_params(T).replace(shape=shape0.expand(T, -1).clone())
     loss, reproj = np.zeros(T), np.zeros(T)
     timings = {"init": time.perf_counter() - start, "rigid": 0.0, "pose": 0.0}
@@ -300,7 +326,7 @@ def fit_stage1(
         kp_fit = torch.as_tensor(np.where(usable[fitted, :, None], kp_np[fitted], 0.0), dtype=dt)
         shape_fit = shape0[fitted] if cfg.shape_mode == "per_frame" else shape0
         with _torch_threads(cfg.torch_threads):
-            result = _fit_frames(model, prior, free, kp_fit, usable[fitted], K_t, dist_t, shape_fit, axes, cfg)
+            result = _fit_frames(model, prior, free, kp_fit, usable[fitted], K_t, dist_t, shape_fit, axes, fit_cfg)
         timings.update(result.timings)
         rows = result.rows
         for i, t in enumerate(fitted):
@@ -319,4 +345,5 @@ def fit_stage1(
     timings["total"] = time.perf_counter() - start
     timings["per_frame"] = timings["total"] / T
     return Stage1Result(params=params.detach(), loss=loss, reprojection_px=reproj,
-                        flags=[tuple(sorted(f)) for f in flags], timings=timings)
+                        flags=[tuple(sorted(f)) for f in flags], timings=timings, detection_noise_px=noise,
+                        prior_scale=prior_scale)

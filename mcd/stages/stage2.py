@@ -26,7 +26,8 @@ is mostly this one scale (its body size is a guess near the neutral shape, and t
 size / depth), and the raycast hits measure it. Then two Adam passes: translation only (the body is
 rigid, so vertices move with the translation and no body-model evaluation is needed), then
 translation, orientation, pose and one shape shared by the sequence. A frame whose raycast gives no usable hit (``FrameHits.status`` != "ok") keeps only
-E_J, E_rigid, the temporal terms and the priors — Stage 1 plus temporal coupling — and is flagged (E_un
+E_J, E_rigid, the temporal terms and the priors — Stage 1 plus temporal coupling, started from Stage 1
+moved by the correction interpolated from the frames with hits — and is flagged (E_un
 too is off there: without hits the Stage-1 depth may be far off, and nearest points from there
 are not contacts). A sequence without a single usable frame keeps its Stage-1 bodies unchanged.
 
@@ -55,7 +56,7 @@ from mcd.stages.raycast_contacts import SceneIndex, empty_hits, raycast_contacts
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.contact_pairs import ContactPairs, contact_pairs
 from mcd.stages.stage2_result import Stage2Result, Stage2Timings
-from mcd.stages.stage2_start import rescaled_start, sequence_depth_ratio, temporal_outliers
+from mcd.stages.stage2_start import interpolated_offsets, realigned_start, rescaled_start, sequence_depth_ratio, temporal_outliers
 from mcd.stages.variables import SequenceVariables
 from mcd.optim.loop import chunked_adam, milestone_scheduler
 
@@ -306,16 +307,21 @@ def run_stage2(
                          f"nearest={cfg.nearest!r}")
 
     t0 = time.perf_counter()
+    kp = confident_keypoints(kp, cfg.energy.keypoint_min_confidence)
+    fit_model = body_model.fitting_model(cfg.fit_resolution)
+    stage1_params = params
+    if cfg.realign_iterations:
+        params = realigned_start(fit_model, params, kp, K_t, dist_t, cfg.realign_iterations, cfg.energy.rho_px,
+                                 cfg.realign_min_gain)
     with torch.no_grad():
         body1_vertices = torch.cat([body_model(params.index(slice(a, a + cfg.chunk_frames))).vertices
                                     for a in range(0, T, cfg.chunk_frames)]).cpu().numpy()
     faces = body_model.faces.cpu().numpy()
     hits = raycast_contacts(body1_vertices, faces, probs, masks, K_t.cpu().numpy(),
-                            None if dist_t is None else dist_t.cpu().numpy(), scene_index, cfg.raycast)
+                            None if dist_t is None else dist_t.cpu().numpy(), scene_index, cfg.raycast,
+                            ratio_range=tuple(cfg.rescale_range) if cfg.rescale else None)
     t_raycast = time.perf_counter() - t0
 
-    kp = confident_keypoints(kp, cfg.energy.keypoint_min_confidence)
-    fit_model = body_model.fitting_model(cfg.fit_resolution)
     prior = fit_model.pose_prior().to(dt)
     surface = SurfaceMap.build(body_model, fit_model)
 
@@ -344,21 +350,24 @@ def run_stage2(
         body_shared = fit_model(start_params)
     init = _initial_translation(pb, body_shared.vertices, start_params.transl)
     usable = np.array([h.usable for h in hits])
-    outliers = temporal_outliers(init.cpu().numpy(), usable, cfg.outlier_window, cfg.outlier_distance)
+    outliers = temporal_outliers(init.cpu().numpy(), usable, cfg.outlier_window, cfg.outlier_distance,
+                                 cfg.outlier_scatter)
     if outliers.any():
         for t in np.flatnonzero(outliers):
             hits[t] = empty_hits("temporal_outlier", hits[t].counts)
-            near = [u for u in range(max(0, t - cfg.outlier_window), min(T, t + cfg.outlier_window + 1))
-                    if usable[u] and not outliers[u]]
-            init[t] = init[near].median(0).values if near else start_params.transl[t]
         pb = problem(hits)
+    # Frames without usable hits start where their neighbours' hits moved the neighbours: the
+    # correction (mostly Stage 1's depth error, shared by a sequence) is interpolated over them.
+    registered = usable & ~outliers
+    offset = interpolated_offsets((init - start_params.transl).cpu().numpy(), registered)
+    init = start_params.transl + torch.as_tensor(offset, dtype=init.dtype)
     joints = list(prior.joint_names) if cfg.pose_joints is None else list(cfg.pose_joints)
     pose_index = torch.as_tensor(fit_model.pose_index(joints), dtype=torch.long)
     if not any(h.usable for h in hits):
         # Without a single scene contact the passes only smooth Stage 1 over time and average its
         # shape, which does not fix its depth: on the 10 px keypoint-noise stress level that made
         # PJE 2.6% worse than Stage 1. The sequence keeps Stage 1's bodies, every frame flagged.
-        var = SequenceVariables.start(params, pose_index)
+        var = SequenceVariables.start(stage1_params, pose_index)
         hist_t, hist_f, t_full = np.zeros(0), np.zeros(0), 0.0
         t_transl = time.perf_counter() - t0
     else:

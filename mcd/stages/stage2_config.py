@@ -25,6 +25,13 @@ class Stage2Config(DictConfig):
     rigid_sdf_voxel_m, rigid_sdf_margin_m: E_rigid's signed-distance grid
         (:func:`mcd.geometry.sdf.sdf_from_scene`, built once per call): its spacing (m), and the
         margin (m) around the bodies the translation pass starts from that it covers.
+    realign_iterations: L-BFGS iterations of the realignment before the raycast (each Stage-1 body
+        turned about its root and moved to fit the detections, pose and shape held:
+        ``stage2_start.realigned_start``); 0 skips it. A start turned by 60 deg made
+        the raycast register the wrong vertices (``init_rotation`` stress, ``quick``: PJE 378 mm,
+        realigned 107 mm, against 97 unturned). realign_min_gain: a frame is realigned only where
+        that takes its E_J below this fraction of the start's, so that a start that fits its
+        detections (Stage 1's) is kept as it is.
     transl_iterations, transl_lr: translation-only Adam pass, 100 iterations at 0.1 (reference).
     full_iterations, full_lr: full Adam pass on translation, orientation and pose, 100 at 1e-3
         (reference). shape_lr: Adam rate of the shared shape, 3e-3: on Anny's phenotypes, 100
@@ -43,9 +50,13 @@ class Stage2Config(DictConfig):
         bodies of about 1.2-2.4 m from Stage 1's near-neutral 1.7 m) fall back the same way.
     outlier_window, outlier_distance: a frame whose translation-pass start lies more than
         ``outlier_distance`` (m) from the median of the usable frames within ``outlier_window``
-        frames on either side (at least two of them) falls back ("temporal_outlier") and starts from
-        that median. 0.15 m: about three times the fastest motion between two frames at 5 fps, and
-        half the depth error a wrongly selected hit cluster makes.
+        frames on either side (at least two of them) falls back ("temporal_outlier"). 0.15 m: about
+        three times the fastest motion between two frames at 5 fps, and half the depth error a
+        wrongly selected hit cluster makes. outlier_scatter: the bound is at least this many times
+        the median of that distance over the sequence, so that detections noisy enough to scatter
+        every frame's start keep their frames (the temporal terms then average the depth) while an
+        isolated jump still falls back. A frame without usable hits starts from Stage 1 moved by
+        the correction the hits made on its neighbours (interpolated between them).
     pose_joints: pose joints optimised in the full pass; None = the pose prior's joints (Stage 1's
         ``fit_joints`` default). Others keep their Stage-1 value.
     nearest: nearest scene points of E_un: "surface" (closest point on the triangles, point-to-plane
@@ -67,6 +78,8 @@ class Stage2Config(DictConfig):
     rigid_pen_weight: float = field(default=1.0e6, metadata=bounds(0.0))
     rigid_sdf_voxel_m: float = field(default=0.03, metadata=bounds(0.0, lo_open=True))
     rigid_sdf_margin_m: float = field(default=0.1, metadata=bounds(0.0))
+    realign_iterations: int = field(default=30, metadata=bounds(0))
+    realign_min_gain: float = field(default=0.5, metadata=bounds(0.0, 1.0))
     transl_iterations: int = field(default=100, metadata=bounds(0))
     transl_lr: float = field(default=0.1, metadata=bounds(0.0, lo_open=True))
     full_iterations: int = field(default=100, metadata=bounds(0))
@@ -83,6 +96,7 @@ class Stage2Config(DictConfig):
     rescale_range: tuple[float, float] = (0.7, 1.4)
     outlier_window: int = field(default=2, metadata=bounds(1))
     outlier_distance: float = field(default=0.15, metadata=bounds(0.0, lo_open=True))
+    outlier_scatter: float = field(default=3.0, metadata=bounds(0.0))
     pose_joints: tuple[str, ...] | None = None
     nearest: Literal["surface", "vertices"] = "surface"
     nearest_every: int = field(default=5, metadata=bounds(1))

@@ -7,14 +7,58 @@ E_J), and Stage 1's depth error is mostly that one scale; the raycast hits measu
 from __future__ import annotations
 
 import numpy as np
+import roma
 import torch
 
 from mcd.body.base import BodyModel, BodyParams
+from mcd.energy.reprojection import reprojection_term
+from mcd.optim.lbfgs import batched_lbfgs, revert_nonfinite_rows
+from mcd.stages.hypotheses import ray_depth_to_transl, transl_to_ray_depth
 from mcd.optim.loop import chunked_adam, constant_rate
 from mcd.stages.raycast_contacts import FrameHits
 from mcd.stages.stage2_config import Stage2Config
 
-__all__ = ["sequence_depth_ratio", "rescaled_start", "temporal_outliers"]
+__all__ = ["realigned_start", "sequence_depth_ratio", "rescaled_start", "temporal_outliers", "interpolated_offsets"]
+
+
+def realigned_start(model: BodyModel, params: BodyParams, keypoints: torch.Tensor, K: torch.Tensor,
+                    dist: torch.Tensor | None, iterations: int, rho_px: float, min_gain: float) -> BodyParams:
+    """Bodies (T frames) turned about their root joint and moved across the image so that their
+    keypoints fit the detections (T, 25, 3) best, pose, shape and root depth held: E_J over 5 rigid
+    dofs of each frame (the rotation and the root's image position,
+    :func:`~mcd.stages.hypotheses.transl_to_ray_depth`), one L-BFGS each. A frame is moved only
+    where that lowers its E_J below ``min_gain`` times the start's.
+
+    The raycast takes its contact vertices and rays from these bodies, so a start turned or moved
+    away from the image (a wrong Stage 1, or ``init_perturbation``) would register the wrong vertices
+    against the wrong surfaces. Stage 1's own bodies are near this energy's minimum and stay (moved
+    anyway, for a few per cent less E_J on Stage 2's confident keypoints, they made ``mcd_full``'s PJE
+    on ``quick`` 97 -> 106 mm). The depth is left to the hits: freed here, it undid Stage 1's depth
+    anchor (97 -> 121 mm).
+    """
+    with torch.no_grad():
+        out = model(params)
+        kp3, root = out.keypoints, out.joints[:, 0]
+    u0 = transl_to_ray_depth(root)
+    across = torch.tensor([1.0, 1.0, 0.0], dtype=kp3.dtype)  # log depth held
+
+    def keypoints_of(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        R = roma.rotvec_to_rotmat(x[:, :3])
+        new_root = ray_depth_to_transl(u0[rows] + x[:, 3:] * across)
+        return torch.einsum("nij,nkj->nki", R, kp3[rows] - root[rows, None]) + new_root[:, None]
+
+    x0 = torch.zeros(params.batch_size, 6, dtype=kp3.dtype)
+    fit = batched_lbfgs(lambda x, rows: reprojection_term(keypoints_of(x, rows), keypoints[rows], K, dist, rho=rho_px),
+                        x0, iterations, history=10)
+    x, _ = revert_nonfinite_rows(x0, fit.x)
+    with torch.no_grad():
+        e0 = reprojection_term(kp3, keypoints, K, dist, rho=rho_px)
+    moved = (fit.energy < min_gain * e0)[:, None]  # (T, 1)
+    x = x.detach()
+    orient = roma.rotmat_to_rotvec(roma.rotvec_to_rotmat(x[:, :3]) @ roma.rotvec_to_rotmat(params.global_orient))
+    transl = params.transl + ray_depth_to_transl(u0 + x[:, 3:] * across) - root
+    return params.replace(global_orient=torch.where(moved, orient, params.global_orient),
+                          transl=torch.where(moved, transl, params.transl))
 
 
 def sequence_depth_ratio(hits: list[FrameHits]) -> float | None:
@@ -66,14 +110,32 @@ def rescaled_start(model: BodyModel, params: BodyParams, ratio: float, cfg: Stag
     return moved.replace(transl=params.transl + ratio * centroid_old - centroid_new)
 
 
-def temporal_outliers(transl: np.ndarray, usable: np.ndarray, window: int, distance: float) -> np.ndarray:
-    """(T,) bool: usable frames whose translation (T, 3) is farther than ``distance`` from the median of the
-    usable frames within ``window`` frames on either side (frames with fewer than two such neighbours are
-    kept)."""
+def temporal_outliers(transl: np.ndarray, usable: np.ndarray, window: int, distance: float,
+                      scatter: float = 0.0) -> np.ndarray:
+    """(T,) bool: usable frames whose translation (T, 3) is farther from the median of the usable frames
+    within ``window`` frames on either side than ``distance``, and than ``scatter`` times the median of
+    that distance over the sequence's judged frames (frames with fewer than two such neighbours are kept).
+
+    The scatter bound keeps a sequence whose every start is equally uncertain (noisy detections: hits
+    that agree to 10 % of a 3.5 m depth) from losing all its frames; an isolated jump stands out of it.
+    """
     T = len(transl)
-    out = np.zeros(T, dtype=bool)
+    gap = np.full(T, np.nan)
     for t in np.flatnonzero(usable):
         near = [u for u in range(max(0, t - window), min(T, t + window + 1)) if u != t and usable[u]]
         if len(near) >= 2:
-            out[t] = np.linalg.norm(transl[t] - np.median(transl[near], axis=0)) > distance
-    return out
+            gap[t] = np.linalg.norm(transl[t] - np.median(transl[near], axis=0))
+    judged = np.isfinite(gap)
+    if not judged.any():
+        return np.zeros(T, dtype=bool)
+    bound = max(distance, scatter * float(np.median(gap[judged])))
+    return judged & (np.nan_to_num(gap) > bound)
+
+
+def interpolated_offsets(offset: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """(T, 3) offsets: ``offset`` where ``known`` (T,) is True, linearly interpolated in the frame index
+    elsewhere (held constant beyond the first and last known frame); unchanged when none is known."""
+    if not known.any() or known.all():
+        return offset.copy()
+    t, k = np.arange(len(offset)), np.flatnonzero(known)
+    return np.stack([np.interp(t, k, offset[k, d]) for d in range(offset.shape[1])], 1)

@@ -28,7 +28,19 @@ class MjcfOptions(DictConfig):
     tolerance, iterations: constraint solver. dof: "trilinear", "quadratic" or "full".
     node_spacing: distance (m) between background-grid nodes of interpolated dofs along a
     soft part's two longest local axes; thickness_spacing: along its shortest local axis
-    (a cell spans ``order`` node spacings; both ignored for "full"). contact_solref, contact_solimp,
+    (a cell spans ``order`` node spacings; both ignored for "full"). grid_pins: which
+    background-grid nodes of an interpolated flex are held fixed (ignored for "full", which pins
+    the part's ``pinned_nodes``): "face" (shipped) every node on the part's ``pinned_faces``;
+    "contact" only those of them that are nodes of a cell containing one of the part's
+    ``pinned_nodes`` (the tet nodes that the floor or frame holds; ``synth.physics.mjcf.
+    contact_pinned_grid_nodes``). Identical on box parts; on the rounded beanbag "face" holds
+    the whole bottom plane of its grid, also under the rim that curves up off the floor, and a
+    pinned node holds the material of its cells by its trilinear weight, so with 20 cm cells
+    the lower cell is held far beyond the 2 cm near the floor that are held physically, and
+    the held region shrinks with the cells; "contact" holds the floor footprint (grown by at
+    most one cell). Measured on the beanbag: it brings the change from 20 to 10 to 5 cm
+    through the thickness from 12-14 % to 7-8 %, not inside the 5 % tolerance
+    (docs/ground-truth-convergence.md, section 8). contact_solref, contact_solimp,
     friction: flex contacts (MuJoCo silently raises a solref time constant below two
     timesteps, so it must be >= 2 * timestep).
     flex_radius: collision thickness of flex elements (m). activelayers: tet layers below
@@ -50,6 +62,7 @@ class MjcfOptions(DictConfig):
     dof: Literal["trilinear", "quadratic", "full"] = "trilinear"
     node_spacing: float = field(default=0.05, metadata=bounds(0.0, lo_open=True))
     thickness_spacing: float = field(default=0.2, metadata=bounds(0.0, lo_open=True))
+    grid_pins: Literal["face", "contact"] = "face"
     contact_solref: tuple[float, float] = (0.008, 1.0)
     contact_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     friction: float = field(default=0.8, metadata=bounds(0.0))

@@ -98,6 +98,7 @@ def discretisation_record(build, config) -> dict:
     studied = STUDIED.get(build.furniture_type) if config == SimConfig() else None
     return {
         "dof": o.dof, "node_spacing": o.node_spacing, "thickness_spacing": o.thickness_spacing,
+        "grid_pins": o.grid_pins,
         "cells": {p.name: list(part_cellcount(p, o)) for p in build.soft_parts} if o.order else None,
         "timestep": o.timestep, "solver_tolerance": o.tolerance,
         "n_spheres": config.n_spheres, "proxy_subdivisions": config.proxy_subdivisions,

@@ -25,6 +25,10 @@ Degrees of freedom (``MjcfOptions.dof``):
   left is the elastic rim of the dent, not the grid. Cost: 4.3 simulated frames/s against
   5.4 with 10 cm cubes (bench_physics, 2 cores). Lying on the bed: 193 -> 246 body
   vertices within 1 cm, on the beanbag 125 -> 177.
+* Pins of interpolated dofs (``MjcfOptions.grid_pins``): ``"face"`` (shipped) holds every grid
+  node on the part's ``pinned_faces``; ``"contact"`` only those of them on cells that contain
+  one of the part's ``pinned_nodes`` (:func:`contact_pinned_grid_nodes`). They differ on the
+  beanbag, whose grid's bottom plane reaches under the rim that curves up off the floor.
 * ``"full"``: three dofs per tet node: exact locality but the cost grows with the mesh and
   light vertices make contacts soft; only practical for coarse meshes.
 
@@ -65,6 +69,7 @@ __all__ = [
     "warning_counts",
     "flex_id",
     "part_cellcount",
+    "contact_pinned_grid_nodes",
     "IndentationProbe",
     "indentation_probe",
     "arena_bytes",
@@ -110,6 +115,7 @@ def part_cellcount(part: SoftPart, options: MjcfOptions) -> tuple[int, int, int]
 
 
 def _pin_gridranges(part: SoftPart, n_nodes: tuple[int, int, int]) -> list[str]:
+    """``grid_pins="face"``: one gridrange per pinned face, every grid node on it."""
     hi = [n - 1 for n in n_nodes]
     ranges = []
     for face in part.pinned_faces:
@@ -117,6 +123,60 @@ def _pin_gridranges(part: SoftPart, n_nodes: tuple[int, int, int]) -> list[str]:
         lo_r, hi_r = [0, 0, 0], list(hi)
         lo_r[axis] = hi_r[axis] = hi[axis] if side else 0
         ranges.append(_ints(lo_r + hi_r))
+    return ranges
+
+
+def contact_pinned_grid_nodes(part: SoftPart, options: MjcfOptions) -> np.ndarray:
+    """(nx, ny, nz) bool: the background-grid nodes that ``grid_pins="contact"`` pins.
+
+    A node is pinned when it lies on one of the part's ``pinned_faces`` of its grid and is a
+    node of a cell that contains one of the part's ``pinned_nodes`` (the tet nodes that the
+    floor or the frame holds; a full-dof flex pins exactly those). On a box part every cell
+    along a pinned face holds pinned tet nodes, so this is the whole face, as ``"face"``; on
+    the rounded beanbag it is the floor footprint (tet nodes within ``pin_height`` of the
+    floor), grown by at most one cell, instead of the whole bottom plane of its grid.
+    The grid spans the bounding box of the tet nodes (MuJoCo's flexcomp), its node
+    (gi, gj, gk) has index ``gi * ny * nz + gj * nz + gk``.
+    """
+    order = max(options.order, 1)
+    cells = np.array(part_cellcount(part, options))
+    n_nodes = order * cells + 1
+    lo, hi = part.tet.nodes.min(axis=0), part.tet.nodes.max(axis=0)
+    mask = np.zeros(tuple(n_nodes), bool)
+    if not len(part.pinned_nodes):
+        return mask
+    p = part.tet.nodes[part.pinned_nodes]
+    cell = np.clip(np.floor((p - lo) / np.maximum(hi - lo, 1e-12) * cells).astype(int), 0, cells - 1)
+    support = np.zeros(tuple(n_nodes), bool)
+    for c in np.unique(cell, axis=0):
+        s = c * order
+        support[s[0]:s[0] + order + 1, s[1]:s[1] + order + 1, s[2]:s[2] + order + 1] = True
+    for face in part.pinned_faces:
+        axis, side = {"x": 0, "y": 1, "z": 2}[face[1]], face[0] == "+"
+        index = [slice(None)] * 3
+        index[axis] = n_nodes[axis] - 1 if side else 0
+        mask[tuple(index)] |= support[tuple(index)]
+    return mask
+
+
+def _pin_contact_gridranges(part: SoftPart, options: MjcfOptions) -> list[str]:
+    """``grid_pins="contact"``: gridranges covering :func:`contact_pinned_grid_nodes`, one per
+    run of pinned nodes along a grid axis that no pinned face is normal to (in MuJoCo's
+    flexcomp a pin ``id`` is checked against the flex's point count, not its grid nodes, so the
+    grid is addressed by gridranges)."""
+    mask = contact_pinned_grid_nodes(part, options)
+    normal = {"xyz".index(f[1]) for f in part.pinned_faces}
+    run = next((a for a in range(3) if a not in normal), 2)
+    m = np.moveaxis(mask, run, -1)
+    ranges = []
+    for i, j in zip(*np.nonzero(m.any(axis=2))):
+        ks = np.flatnonzero(m[i, j])
+        breaks = np.flatnonzero(np.diff(ks) > 1)
+        for a, b in zip(np.r_[ks[0], ks[breaks + 1]], np.r_[ks[breaks], ks[-1]]):
+            lo_r, hi_r = [int(i), int(j)], [int(i), int(j)]
+            lo_r.insert(run, int(a))
+            hi_r.insert(run, int(b))
+            ranges.append(_ints(lo_r + hi_r))
     return ranges
 
 
@@ -135,7 +195,11 @@ def _flex_xml(parent: ET.Element, part: SoftPart, o: MjcfOptions) -> None:
     ET.SubElement(flex, "contact", contype=str(SCENE_SOFT_BIT), conaffinity=str(BODY_BIT), selfcollide="none",
                   condim="3", friction=_fmt([o.friction]), solref=_fmt(o.contact_solref),
                   solimp=_fmt(o.contact_solimp), activelayers=str(o.activelayers))
-    if o.order:
+    if o.order and o.grid_pins == "contact":
+        ranges = _pin_contact_gridranges(part, o)
+        if ranges:
+            ET.SubElement(flex, "pin", gridrange=" ".join(ranges))
+    elif o.order:
         for r in _pin_gridranges(part, tuple(o.order * c + 1 for c in cells)):
             ET.SubElement(flex, "pin", gridrange=r)
     elif len(part.pinned_nodes):
