@@ -312,7 +312,11 @@ FAST = Stage1Config(anneal=tuple(dataclasses.replace(s, iterations=max(5, s.iter
 @pytest.mark.parametrize("seed", [1, 4])
 def test_noise_free_fit_with_known_shape_recovers_pose_and_translation(low, seed):
     view = synthetic_view(["standing", "seated", "seated", "lying", "standing", "seated"], seed=seed)
-    cfg = dataclasses.replace(Stage1Config(), optimize_shape=False)
+    # The optimiser's exact recovery, without the robustness priors: these independent postures are
+    # not a motion (their second differences in time read 29 px of "noise" on seed 4), and on exact
+    # detections the depth anchor holds the depth where the strong-prior step left it (up to 10 cm
+    # off at 2-4 m here; test_depth_anchor_* cover it).
+    cfg = dataclasses.replace(Stage1Config(), optimize_shape=False, noise_reference_px=None, depth_anchor_weight=0.0)
     res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low, cfg, shape=view.params.shape[0])
     err = pa_pje(fitted_main_joints(res.params), view.main_joints)
     assert err.mean_mm < 20.0, err.per_frame_mm

@@ -506,8 +506,8 @@ def test_stage2_config_round_trip():
 
 @pytest.mark.parametrize("degrees", [30.0, 60.0])
 def test_a_turned_start_is_realigned_onto_the_image(seated: SeatedScene, degrees):
-    """The Stage-1 body turned about its root, or moved 0.2 m: the realignment turns it back, or back
-    onto its image position at the depth it was given (the hits fix depth), pose and shape untouched."""
+    """The Stage-1 body turned about its root, or moved 0.2 m: the realignment turns it back, or moves
+    it back to where its keypoints fit the detections, pose and shape untouched."""
     s = seated
     dt = s.model.dtype
     kp, K = torch.as_tensor(s.keypoints, dtype=dt), torch.as_tensor(s.K, dtype=dt)
@@ -516,15 +516,11 @@ def test_a_turned_start_is_realigned_onto_the_image(seated: SeatedScene, degrees
     R = roma.rotvec_to_rotmat(torch.stack([back.global_orient[0], s.stage1.global_orient[0].to(dt)]))
     assert np.degrees(float(roma.rotmat_geodesic_distance(R[0], R[1]))) < 2.0
     assert torch.equal(back.pose, turned.pose) and torch.equal(back.shape, turned.shape)
-    moved = perturb_start_params(s.stage1, 0.0, 0.2, np.random.default_rng(7))
+    moved = perturb_start_params(s.stage1, degrees, 0.2, np.random.default_rng(7))
     back = realigned_start(s.model, moved, kp, K, None, 30, 100.0, 0.5)
     with torch.no_grad():
-        root, root1, root_moved = (s.model(p).joints[0, 0].to(dt) for p in (back, s.stage1, moved))
-    np.testing.assert_allclose(float(root[2]), float(root_moved[2]), rtol=1e-5)
-    def off_ray(r):  # distance from the Stage-1 root's ray, in normalised image coordinates (~rad)
-        return float((r[:2] / r[2] - root1[:2] / root1[2]).norm())
-
-    assert off_ray(root) < 0.02 < off_ray(root_moved)
+        gap = s.model(back).joints[0, 0] - s.model(s.stage1).joints[0, 0].to(dt)
+    assert float(gap.norm()) < 0.03, gap
     # A start at its best fit (the realigned one) is kept exactly: E_J cannot halve again.
     again = realigned_start(s.model, back, kp, K, None, 30, 100.0, 0.5)
     assert torch.equal(again.transl, back.transl) and torch.equal(again.global_orient, back.global_orient)

@@ -78,7 +78,8 @@ class Stage1Config(DictConfig):
         most ``max_prior_scale``: the anneal's weights balance px^2 residuals of detections a few px
         off, and with noisier ones the limbs chase the noise (on ``quick`` at 10 px, prior x12 took
         PA-PJE of Stage 1 from 154 to 116 mm). 4.5 px: above what clean generated detections read
-        (2-4.3 px, motion included), so they are unchanged. None switches it off.
+        (2-4.3 px, motion included), so they are unchanged. Frames that are not a motion (independent
+        images, or a fast motion at a low frame rate) read as noise too: switch it off (None) for them.
     max_prior_scale: the most the noise may scale the prior weights.
     torch_threads: torch intra-op threads during the fit (restored afterwards); None leaves torch's
         setting. The fit's tensors are small, so more threads mostly add synchronisation; 1 is the

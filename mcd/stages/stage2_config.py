@@ -29,7 +29,7 @@ class Stage2Config(DictConfig):
         turned about its root and moved to fit the detections, pose and shape held:
         ``stage2_start.realigned_start``); 0 skips it. A start turned by 60 deg made
         the raycast register the wrong vertices (``init_rotation`` stress, ``quick``: PJE 378 mm,
-        realigned 107 mm, against 97 unturned). realign_min_gain: a frame is realigned only where
+        realigned 123 mm, against 97 unturned; moved 0.5 m: 275 -> 123 mm). realign_min_gain: a frame is realigned only where
         that takes its E_J below this fraction of the start's, so that a start that fits its
         detections (Stage 1's) is kept as it is.
     transl_iterations, transl_lr: translation-only Adam pass, 100 iterations at 0.1 (reference).

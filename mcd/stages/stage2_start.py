@@ -23,28 +23,26 @@ __all__ = ["realigned_start", "sequence_depth_ratio", "rescaled_start", "tempora
 
 def realigned_start(model: BodyModel, params: BodyParams, keypoints: torch.Tensor, K: torch.Tensor,
                     dist: torch.Tensor | None, iterations: int, rho_px: float, min_gain: float) -> BodyParams:
-    """Bodies (T frames) turned about their root joint and moved across the image so that their
-    keypoints fit the detections (T, 25, 3) best, pose, shape and root depth held: E_J over 5 rigid
-    dofs of each frame (the rotation and the root's image position,
-    :func:`~mcd.stages.hypotheses.transl_to_ray_depth`), one L-BFGS each. A frame is moved only
-    where that lowers its E_J below ``min_gain`` times the start's.
+    """Bodies (T frames) turned about their root joint and moved so that their keypoints fit the
+    detections (T, 25, 3) best, pose and shape held: E_J over the 6 rigid dofs of each frame (the root
+    as image position and log depth, :func:`~mcd.stages.hypotheses.transl_to_ray_depth`), one L-BFGS
+    each. A frame is moved only where that lowers its E_J below ``min_gain`` times the start's.
 
     The raycast takes its contact vertices and rays from these bodies, so a start turned or moved
     away from the image (a wrong Stage 1, or ``init_perturbation``) would register the wrong vertices
-    against the wrong surfaces. Stage 1's own bodies are near this energy's minimum and stay (moved
-    anyway, for a few per cent less E_J on Stage 2's confident keypoints, they made ``mcd_full``'s PJE
-    on ``quick`` 97 -> 106 mm). The depth is left to the hits: freed here, it undid Stage 1's depth
-    anchor (97 -> 121 mm).
+    against the wrong surfaces. Stage 1's own bodies are near this energy's minimum and stay: moved
+    anyway, for a few per cent less E_J on Stage 2's confident keypoints, and with their depth, they
+    lost Stage 1's depth anchor (``quick``: PJE of ``mcd_full`` 97 -> 121 mm). A moved frame gets the
+    depth its image size says at its pose; the hits then correct it.
     """
     with torch.no_grad():
         out = model(params)
         kp3, root = out.keypoints, out.joints[:, 0]
     u0 = transl_to_ray_depth(root)
-    across = torch.tensor([1.0, 1.0, 0.0], dtype=kp3.dtype)  # log depth held
 
     def keypoints_of(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         R = roma.rotvec_to_rotmat(x[:, :3])
-        new_root = ray_depth_to_transl(u0[rows] + x[:, 3:] * across)
+        new_root = ray_depth_to_transl(u0[rows] + x[:, 3:])
         return torch.einsum("nij,nkj->nki", R, kp3[rows] - root[rows, None]) + new_root[:, None]
 
     x0 = torch.zeros(params.batch_size, 6, dtype=kp3.dtype)
@@ -56,7 +54,7 @@ def realigned_start(model: BodyModel, params: BodyParams, keypoints: torch.Tenso
     moved = (fit.energy < min_gain * e0)[:, None]  # (T, 1)
     x = x.detach()
     orient = roma.rotmat_to_rotvec(roma.rotvec_to_rotmat(x[:, :3]) @ roma.rotvec_to_rotmat(params.global_orient))
-    transl = params.transl + ray_depth_to_transl(u0 + x[:, 3:] * across) - root
+    transl = params.transl + ray_depth_to_transl(u0 + x[:, 3:]) - root
     return params.replace(global_orient=torch.where(moved, orient, params.global_orient),
                           transl=torch.where(moved, transl, params.transl))
 
