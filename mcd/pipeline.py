@@ -31,14 +31,14 @@ from mcd.contacts import (
     temporal_mean,
 )
 from mcd.stages.config import Stage1Config
-from mcd.stages.inputs import check_scene_scale, confident_keypoints
+from mcd.stages.inputs import check_scene_scale
 from mcd.stages.stage1 import Stage1Result, fit_stage1
 from mcd.stages.raycast_contacts import world_to_camera_scene
 from mcd.stages.report import FrameReport, merge_reports
 from mcd.stages.scene_repair import SceneRepair, repair_scene
 from mcd.stages.start_perturbation import InitPerturbation, perturb_start_params, start_rng
 from mcd.stages.stage2 import run_stage2
-from mcd.stages.stage2_start import realigned_start
+from mcd.stages.stage2_start import stage2_realigned
 from mcd.stages.stage2_result import Stage2Result
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.stage3 import run_stage3
@@ -197,17 +197,12 @@ def run_smplifyx(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
 def _stage2_start(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result) -> Stage1Result:
     """Stage 1 realigned onto the image as Stage 2 starts (``Stage2Config.realign_iterations``), before
     the contacts are estimated: a posture-based estimator judges a body turned away from the image by
-    its wrong posture (a seated start turned 60 deg got no contact at all)."""
-    c = cfg.stage2
-    if not c.realign_iterations:
-        return s1
-    model = inputs.body_model.fitting_model(c.fit_resolution)
-    dt = model.dtype
-    kp = confident_keypoints(torch.as_tensor(inputs.keypoints, dtype=dt), c.energy.keypoint_min_confidence)
-    params = realigned_start(model, s1.params, kp, torch.as_tensor(inputs.K, dtype=dt),
-                             torch.as_tensor(inputs.dist, dtype=dt), c.realign_iterations, c.energy.rho_px,
-                             c.realign_min_gain)
-    return replace(s1, params=params)
+    its wrong posture (a seated start turned 60 deg got no contact at all). ``run_stage2`` then finds
+    these bodies at their best fit and keeps them."""
+    dt = inputs.body_model.dtype
+    params = stage2_realigned(inputs.body_model, s1.params, torch.as_tensor(inputs.keypoints, dtype=dt),
+                              torch.as_tensor(inputs.K, dtype=dt), torch.as_tensor(inputs.dist, dtype=dt), cfg.stage2)
+    return s1 if params is s1.params else replace(s1, params=params)
 
 
 def _stage2(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result, probs: np.ndarray) -> Stage2Result:

@@ -56,7 +56,8 @@ from mcd.stages.raycast_contacts import SceneIndex, empty_hits, raycast_contacts
 from mcd.stages.stage2_config import Stage2Config
 from mcd.stages.contact_pairs import ContactPairs, contact_pairs
 from mcd.stages.stage2_result import Stage2Result, Stage2Timings
-from mcd.stages.stage2_start import interpolated_offsets, realigned_start, rescaled_start, sequence_depth_ratio, temporal_outliers
+from mcd.stages.stage2_start import (interpolated_offsets, rescaled_start, sequence_depth_ratio, stage2_realigned,
+                                     temporal_outliers)
 from mcd.stages.variables import SequenceVariables
 from mcd.optim.loop import chunked_adam, milestone_scheduler
 
@@ -307,12 +308,10 @@ def run_stage2(
                          f"nearest={cfg.nearest!r}")
 
     t0 = time.perf_counter()
+    stage1_params = params
+    params = stage2_realigned(body_model, params, kp, K_t, dist_t, cfg)
     kp = confident_keypoints(kp, cfg.energy.keypoint_min_confidence)
     fit_model = body_model.fitting_model(cfg.fit_resolution)
-    stage1_params = params
-    if cfg.realign_iterations:
-        params = realigned_start(fit_model, params, kp, K_t, dist_t, cfg.realign_iterations, cfg.energy.rho_px,
-                                 cfg.realign_min_gain)
     with torch.no_grad():
         body1_vertices = torch.cat([body_model(params.index(slice(a, a + cfg.chunk_frames))).vertices
                                     for a in range(0, T, cfg.chunk_frames)]).cpu().numpy()

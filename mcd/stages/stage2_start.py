@@ -13,12 +13,13 @@ import torch
 from mcd.body.base import BodyModel, BodyParams
 from mcd.energy.reprojection import reprojection_term
 from mcd.optim.lbfgs import batched_lbfgs, revert_nonfinite_rows
+from mcd.stages.inputs import confident_keypoints
 from mcd.stages.hypotheses import ray_depth_to_transl, transl_to_ray_depth
 from mcd.optim.loop import chunked_adam, constant_rate
 from mcd.stages.raycast_contacts import FrameHits
 from mcd.stages.stage2_config import Stage2Config
 
-__all__ = ["realigned_start", "sequence_depth_ratio", "rescaled_start", "temporal_outliers", "interpolated_offsets"]
+__all__ = ["realigned_start", "stage2_realigned", "sequence_depth_ratio", "rescaled_start", "temporal_outliers", "interpolated_offsets"]
 
 
 def realigned_start(model: BodyModel, params: BodyParams, keypoints: torch.Tensor, K: torch.Tensor,
@@ -57,6 +58,18 @@ def realigned_start(model: BodyModel, params: BodyParams, keypoints: torch.Tenso
     transl = params.transl + ray_depth_to_transl(u0 + x[:, 3:]) - root
     return params.replace(global_orient=torch.where(moved, orient, params.global_orient),
                           transl=torch.where(moved, transl, params.transl))
+
+
+def stage2_realigned(body_model: BodyModel, params: BodyParams, keypoints: torch.Tensor, K: torch.Tensor,
+                     dist: torch.Tensor | None, cfg: Stage2Config) -> BodyParams:
+    """:func:`realigned_start` with Stage 2's settings: its fit model, its confident keypoints of the
+    (T, 25, 3) detections, ``realign_iterations`` and ``realign_min_gain``; ``params`` as they are when
+    ``realign_iterations`` is 0."""
+    if not cfg.realign_iterations:
+        return params
+    kp = confident_keypoints(keypoints, cfg.energy.keypoint_min_confidence)
+    return realigned_start(body_model.fitting_model(cfg.fit_resolution), params, kp, K, dist,
+                           cfg.realign_iterations, cfg.energy.rho_px, cfg.realign_min_gain)
 
 
 def sequence_depth_ratio(hits: list[FrameHits]) -> float | None:
