@@ -28,6 +28,7 @@ from mcd.contacts import (
     NoisyOracleConfig,
     contact_labels,
     make_contact_estimator,
+    spatial_support,
     temporal_mean,
 )
 from mcd.stages.config import Stage1Config
@@ -62,12 +63,18 @@ class ContactsConfig(DictConfig):
         side (:func:`mcd.contacts.temporal_mean`; 0: per frame), 2: Stage 1's poses jitter from
         frame to frame while contacts change slowly, and a label that a detector gets wrong in one
         frame is outvoted by its neighbours (docs/method.md). The exact ``oracle`` is left as it is.
+    spatial_rings, spatial_share: then each vertex's probability fades where the mean probability
+        of the vertices within ``spatial_rings`` edges of it on the body mesh is below
+        ``spatial_share`` (:func:`mcd.contacts.spatial_support`; 0: none): a contact is a patch of
+        skin, and labels its neighbours do not share (a detector's specks) go (docs/method.md).
     """
 
     kind: str = field(default="default", metadata=choices(*ESTIMATORS))
     geometric: GeometricContactConfig = field(default_factory=GeometricContactConfig)
     noisy: NoisyOracleConfig = field(default_factory=NoisyOracleConfig)
     temporal_window: int = field(default=2, metadata=bounds(0))
+    spatial_rings: int = field(default=2, metadata=bounds(0))
+    spatial_share: float = field(default=0.35, metadata=bounds(0.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -183,6 +190,9 @@ def estimate_contacts(inputs: FitInputs, cfg: FitConfig, params: BodyParams) -> 
     probs = estimator.estimate(body, inputs.gravity_cam).detach().cpu().numpy()
     if c.kind != "oracle" and c.temporal_window:
         probs = temporal_mean(probs, c.temporal_window).astype(probs.dtype)
+    if c.kind != "oracle" and c.spatial_rings:
+        probs = spatial_support(probs, inputs.body_model.faces, c.spatial_rings,
+                                c.spatial_share).astype(probs.dtype)
     return probs
 
 

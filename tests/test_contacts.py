@@ -7,6 +7,8 @@ the noisy oracle's flip rate; mesh k-rings for its dilation and erosion.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -23,6 +25,8 @@ from mcd.contacts import (
     grow_contacts,
     make_contact_estimator,
     shrink_contacts,
+    spatial_mean,
+    spatial_support,
     temporal_mean,
 )
 from mcd.pipeline import ContactsConfig
@@ -192,6 +196,42 @@ def test_noisy_oracle_dilation_and_erosion_follow_mesh_rings(body, posed):
         NoisyOracleContactEstimator(gt, faces[:, :2])
 
 
+def test_spatial_mean_is_the_k_ring_average_and_the_support_fades_isolated_labels():
+    import trimesh
+
+    from mcd.geometry import k_ring
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    faces, V = np.asarray(sphere.faces), len(sphere.vertices)
+    rng = np.random.default_rng(1)
+    p = rng.random((3, V))
+    for rings in (1, 2):
+        got = spatial_mean(p, faces, rings)
+        for v in (0, 17, V - 1):
+            seed = np.zeros(V, bool)
+            seed[v] = True
+            ring = k_ring(faces, seed, rings)  # the oracle: the vertices within `rings` edges
+            np.testing.assert_allclose(got[:, v], p[:, ring].mean(1), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(spatial_mean(p, faces, 0), p)
+    np.testing.assert_allclose(spatial_support(p, faces, 2, 0.5),
+                               p * np.minimum(1.0, spatial_mean(p, faces, 2) / 0.5), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(spatial_support(p, faces, 0, 0.5), p)
+    # A patch (a cap of the sphere) in 40 frames, 20 % of the labels flipped in each, voted over 5
+    # frames as the pipeline does: the specks the temporal vote leaves fade, the patch stays.
+    patch = np.repeat((sphere.vertices[:, 2] > 0.5)[None], 40, axis=0)
+    voted = temporal_mean(patch ^ (rng.random(patch.shape) < 0.2), 2)
+    kept = spatial_support(voted, faces, 2, 0.5) >= 0.5
+    far = ~k_ring(faces, patch[0], 2)[None]  # specks beyond the patch's rim
+    assert (kept & far).sum() < 0.2 * ((voted >= 0.5) & far).sum()
+    assert (~kept & patch).sum() <= ((voted < 0.5) & patch).sum() + 0.02 * patch.sum()
+    with pytest.raises(ValueError, match="rings"):
+        spatial_mean(p, faces, -1)
+    with pytest.raises(ValueError, match=r"\(T, V\)"):
+        spatial_mean(p[0], faces, 1)
+    with pytest.raises(ValueError, match="share"):
+        spatial_support(p, faces, 2, 1.5)
+
+
 def test_temporal_mean_is_the_windowed_average():
     rng = np.random.default_rng(0)
     p = rng.random((7, 5))
@@ -204,3 +244,33 @@ def test_temporal_mean_is_the_windowed_average():
         temporal_mean(p[0], 1)
     with pytest.raises(ValueError, match="temporal_window"):
         ContactsConfig(temporal_window=1.5)
+
+
+def test_the_pipeline_outvotes_speckled_labels_but_not_the_exact_oracle():
+    """``ContactsConfig.spatial_rings``: on 20 % flipped ground-truth labels the estimate keeps far fewer
+    spurious contacts; the exact oracle is passed as it is."""
+    from mcd.body.base import transform_params
+    from mcd.pipeline import FitConfig, estimate_contacts, prepare_inputs
+    from tests.fixtures import seated_sequence
+    from validation.evaluate import params_np_to_torch
+
+    seq = seated_sequence(T=3, width=160, height=120)
+    inputs = prepare_inputs(seq, FitConfig())
+    w2c = np.asarray(seq.camera.world_to_camera)
+    R, t = (torch.as_tensor(x, dtype=torch.float32) for x in (w2c[:3, :3], w2c[:3, 3]))
+    params = transform_params(inputs.body_model, params_np_to_torch(seq.gt.body), R, t)
+    # The buttocks and soles in contact (the fixture's own labels are empty).
+    gt = np.repeat(inputs.body_model.part_mask("gluteus", "sole_left", "sole_right")[None], 3, axis=0)
+    inputs = dataclasses.replace(inputs, gt_body_contacts=gt)
+
+    def labels(kind, rings, flip=0.2):
+        noisy = {"flip_rate": flip, "seed": 3} if kind == "noisy_oracle" else {}
+        cfg = FitConfig.from_dict({"contacts": {"kind": kind, "noisy": noisy, "spatial_rings": rings}})
+        return contact_labels(estimate_contacts(inputs, cfg, params))
+
+    spurious = {r: int((labels("noisy_oracle", r) & ~gt).sum()) for r in (0, 2)}
+    missed = {r: int((~labels("noisy_oracle", r) & gt).sum()) for r in (0, 2)}
+    # measured (the default share 0.35): spurious 4,101 -> 1,425, missed 195 -> 195 of 2,340 true contacts
+    assert spurious[2] < 0.5 * spurious[0], spurious
+    assert missed[2] < 0.25 * gt.sum(), missed
+    np.testing.assert_array_equal(labels("oracle", 2), gt)

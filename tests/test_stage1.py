@@ -431,6 +431,55 @@ def test_depth_anchor_keeps_noisy_bodies_from_drifting_toward_the_camera(low):
     assert depth_err[1.0e4] < depth_err[0.0] - 0.03, depth_err
 
 
+def test_smoothing_strength_closed_form():
+    from mcd.stages.keypoints import smoothing_strength
+
+    assert smoothing_strength(None, 4.0) == 0.0 and smoothing_strength(3.0, 4.0) == 0.0
+    assert smoothing_strength(8.0, 4.0) == pytest.approx((64.0 - 16.0) / (6.0 * 16.0))
+
+
+def _noisy_motion(seed: int, T: int, noise_px: float):
+    """One seated body drifting 3 cm per frame sideways (a smooth motion), its detections at noise_px."""
+    view = synthetic_view(["seated"], seed=seed)
+    full = load_body_model("anny", resolution="full")
+    params = view.params.index(torch.zeros(T, dtype=torch.long))
+    params.transl[:, 0] += 0.03 * torch.arange(T, dtype=params.transl.dtype)
+    with torch.no_grad():
+        out = full(params)
+    kp3 = out.keypoints.double().numpy()
+    uv = cv2.projectPoints(kp3.reshape(-1, 3), np.zeros(3), np.zeros(3), view.K, view.dist)[0].reshape(T, -1, 2)
+    uv = uv + np.random.default_rng(seed).normal(0.0, noise_px, uv.shape)
+    inside = (uv[..., 0] >= -0.5) & (uv[..., 0] <= WIDTH - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] <= HEIGHT - 0.5)
+    kp = np.concatenate([np.where(inside[..., None], uv, 0.0), np.where(inside, 0.9, 0.0)[..., None]], -1)
+    return view, params, kp, out.main_joints.double().numpy()
+
+
+def test_temporal_pass_steadies_the_frames_of_a_noisy_motion(low):
+    """At 12 px the per-frame fits of a steady seated body bend from frame to frame; the last pose
+    step run on all frames with the temporal term (only for detections noisier than the reference)
+    holds them to the motion."""
+    view, truth, kp, joints = _noisy_motion(seed=24, T=8, noise_px=12.0)
+    fits = {f: fit_stage1(kp, view.K, view.dist, (WIDTH, HEIGHT), low, dataclasses.replace(FAST, temporal_factor=f))
+            for f in (0.0, 3.0)}
+    assert fits[3.0].timings["temporal"] > 0.0 and fits[0.0].timings["temporal"] < 1e-3
+
+    def jitter_mm(params):
+        """Mean length of the second differences in time of the root-centred joints."""
+        J = fitted_main_joints(params)
+        c = J - J.mean(1, keepdims=True)
+        return 1000.0 * np.linalg.norm(c[2:] - 2.0 * c[1:-1] + c[:-2], axis=-1).mean()
+
+    # measured: jitter 220 -> 74 mm, PA-PJE 71.5 -> 52.0 mm (the truth's jitter is 0)
+    assert jitter_mm(fits[3.0].params) < 0.5 * jitter_mm(fits[0.0].params)
+    assert pa_pje(fitted_main_joints(fits[3.0].params), joints).mean_mm < pa_pje(
+        fitted_main_joints(fits[0.0].params), joints).mean_mm - 5.0
+    # Clean detections of the same motion read below the reference: every step per frame, the same fit.
+    _, _, clean, _ = _noisy_motion(seed=24, T=8, noise_px=0.0)
+    a, b = (fit_stage1(clean, view.K, view.dist, (WIDTH, HEIGHT), low, dataclasses.replace(FAST, temporal_factor=f))
+            for f in (0.0, 3.0))
+    torch.testing.assert_close(a.params.pose, b.params.pose, rtol=0, atol=0)
+
+
 def test_fit_is_deterministic_and_fits_per_frame_shapes(low):
     view = synthetic_view(["seated", "standing"], seed=22, noise_px=2.0)
     tiny = Stage1Config(camera_iterations=5, anneal=(AnnealStep(100.0, 10.0, 3.0, 5),), shape_mode="per_frame")

@@ -5,12 +5,13 @@
 * ``noisy_oracle`` (:class:`NoisyOracleContactEstimator`): the ground truth dilated, eroded, flipped.
 
 Vertices with probability >= ``CONTACT_THRESHOLD`` (0.5) are contacts (:func:`contact_labels`).
-:func:`temporal_mean` averages a sequence's per-frame probabilities over neighbouring frames.
+:func:`temporal_mean` averages a sequence's per-frame probabilities over neighbouring frames,
+:func:`spatial_support` fades the labels that their mesh neighbours do not share.
 """
 from __future__ import annotations
 
 from mcd.body import BodyModel
-from mcd.contacts.base import CONTACT_THRESHOLD, ContactEstimator, contact_labels, temporal_mean
+from mcd.contacts.base import CONTACT_THRESHOLD, ContactEstimator, contact_labels, spatial_mean, spatial_support, temporal_mean
 from mcd.contacts.geometric import GeometricContactConfig, GeometricContactEstimator
 from mcd.contacts.oracle import (
     NoisyOracleConfig,
@@ -45,5 +46,6 @@ def make_contact_estimator(kind: str, body_model: BodyModel, gt_contacts=None, c
 __all__ = [
     "CONTACT_THRESHOLD", "ESTIMATORS", "ContactEstimator", "GeometricContactConfig", "GeometricContactEstimator",
     "NoisyOracleConfig", "NoisyOracleContactEstimator", "OracleContactEstimator", "contact_labels",
-    "grow_contacts", "make_contact_estimator", "shrink_contacts", "temporal_mean",
+    "grow_contacts", "make_contact_estimator", "shrink_contacts", "spatial_mean", "spatial_support",
+    "temporal_mean",
 ]

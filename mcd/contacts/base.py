@@ -5,9 +5,11 @@ Shapes: B batch (frames), V body vertices.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 import torch
 
 from mcd.body import BodyOutput
+from mcd.geometry.mesh import vertex_adjacency
 from mcd.tolerances import EPS_LENGTH
 
 #: Probability at or above which a vertex counts as in contact (POSA's threshold).
@@ -51,6 +53,42 @@ def temporal_mean(probs, window: int) -> np.ndarray:
     lo = np.clip(np.arange(T) - window, 0, T)
     hi = np.clip(np.arange(T) + window + 1, 0, T)
     return (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+
+
+def spatial_mean(probs, faces, rings: int) -> np.ndarray:
+    """(T, V) float64: each vertex's probabilities (T, V) averaged over the vertices within ``rings``
+    edges of it on the body mesh (faces: (F, 3)), itself included; rings 0 returns them unchanged."""
+    p = np.asarray(probs.detach().cpu() if isinstance(probs, torch.Tensor) else probs, dtype=np.float64)
+    if p.ndim != 2:
+        raise ValueError(f"probs: expected a (T, V) array, got shape {p.shape}")
+    if int(rings) != rings or rings < 0:
+        raise ValueError(f"rings: expected an integer >= 0, got {rings}")
+    if rings == 0:
+        return p
+    f = np.asarray(faces.detach().cpu() if isinstance(faces, torch.Tensor) else faces)
+    step = vertex_adjacency(f, p.shape[1]).astype(np.float64) + sp.identity(p.shape[1], format="csr")
+    ring = step
+    for _ in range(rings - 1):
+        ring = ring @ step
+    ring.data[:] = 1.0
+    return np.asarray(ring @ p.T).T / np.asarray(ring.sum(1)).reshape(1, -1)
+
+
+def spatial_support(probs, faces, rings: int, share: float) -> np.ndarray:
+    """(T, V) float64: each vertex's probabilities (T, V) scaled by min(1, m / share), m the mean
+    probability of the vertices within ``rings`` edges of it (:func:`spatial_mean`).
+
+    A contact is a patch of skin: a label that fewer than ``share`` of its neighbours support (a
+    detector's speck) fades, while a patch, its rim (about half its neighbours) and a band a few
+    vertices wide keep theirs. rings 0 or share 0 returns the probabilities unchanged.
+    """
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"share: expected in [0, 1], got {share}")
+    p = spatial_mean(probs, faces, 0)
+    mean = spatial_mean(p, faces, rings)
+    if rings == 0 or share == 0.0:
+        return p
+    return p * np.minimum(1.0, mean / share)
 
 
 def body_vertices(body, num_vertices: int) -> torch.Tensor:

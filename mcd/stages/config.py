@@ -81,6 +81,13 @@ class Stage1Config(DictConfig):
         (2-4.3 px, motion included), so they are unchanged. Frames that are not a motion (independent
         images, or a fast motion at a low frame rate) read as noise too: switch it off (None) for them.
     max_prior_scale: the most the noise may scale the prior weights.
+    temporal_factor: for detections noisier than ``noise_reference_px`` the last pose step is run on
+        all frames at once (``mcd.stages.pose_steps.temporal_pass``) with a temporal term, the
+        squared second differences of the model keypoints in px, weighted by this times the
+        Whittaker smoother's lambda for that noise (``mcd.stages.keypoints.smoothing_strength``).
+        Per frame, a noisy body turns, bends and moves in depth from one frame to the next (on
+        ``quick`` at 10 px, 10-55 deg between frames of a seated shift). Swept on ``quick`` at 5 / 10 px
+        (docs/method.md): 3. 0 switches it off.
     torch_threads: torch intra-op threads during the fit (restored afterwards); None leaves torch's
         setting. The fit's tensors are small, so more threads mostly add synchronisation; 1 is the
         default (``benchmarks/bench_stage1.py --threads N`` measures it).
@@ -106,6 +113,7 @@ class Stage1Config(DictConfig):
     depth_anchor_weight: float = field(default=1.0e4, metadata=bounds(0.0))
     noise_reference_px: float | None = field(default=4.5, metadata=bounds(0.0, lo_open=True))
     max_prior_scale: float = field(default=16.0, metadata=bounds(1.0))
+    temporal_factor: float = field(default=3.0, metadata=bounds(0.0))
     torch_threads: int | None = field(default=1, metadata=bounds(1))
 
     def __post_init__(self) -> None:

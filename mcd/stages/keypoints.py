@@ -88,3 +88,16 @@ def detection_noise_px(keypoints: np.ndarray, usable: np.ndarray, min_samples: i
         return None
     d = kp[2:, :, :2] - 2.0 * kp[1:-1, :, :2] + kp[:-2, :, :2]
     return float(np.median(np.linalg.norm(d[ok], axis=-1)) / _SECOND_DIFFERENCE_MEDIAN)
+
+
+def smoothing_strength(noise_px: float | None, reference_px: float) -> float:
+    """The second-difference weight lambda of a temporal smoother for detections of noise
+    ``noise_px`` (``detection_noise_px``): the ratio of the noise's variance to the motion's
+    second-difference variance per axis, (noise^2 - reference^2) / (6 reference^2), taking the
+    motion to read as ``reference_px`` on its own (a Whittaker / Hodrick-Prescott smoother,
+    min |x - y|^2 + lambda |D2 x|^2, is the best linear estimate at that ratio). 0 (no smoothing)
+    at or below the reference or unknown noise.
+    """
+    if noise_px is None or noise_px <= reference_px:
+        return 0.0
+    return (noise_px ** 2 - reference_px ** 2) / (6.0 * reference_px ** 2)

@@ -3,7 +3,9 @@
 Each candidate row is one start of a frame (a hypothesis after the rigid step). Every pose step
 (``Stage1Config.anneal``) runs one L-BFGS per row at the step's prior weights, then, when the
 shape is shared by the sequence, L-BFGS on that shape with the rows held. After
-``Stage1Config.hypothesis_steps`` steps each frame keeps its lowest-energy row.
+``Stage1Config.hypothesis_steps`` steps each frame keeps its lowest-energy row. For noisy
+detections the last step runs instead on all frames at once, with a temporal term
+(:func:`temporal_pass`).
 
 Shapes: N candidate rows (b of them in one energy call), n fitted frames, K = 25 BODY_25
 keypoints, F free pose joints, P pose joints, S shape size.
@@ -25,6 +27,7 @@ from mcd.energy.reprojection import reprojection_term
 from mcd.optim.lbfgs import LBFGSMemory, batched_lbfgs, revert_nonfinite_rows, shared_lbfgs
 from mcd.stages.config import AnnealStep, Stage1Config
 from mcd.stages.hypotheses import ray_depth_to_transl, transl_to_ray_depth
+from mcd.tolerances import MIN_PROJECT_DEPTH
 
 
 class CandidateEnergy:
@@ -197,6 +200,61 @@ def fit_rows(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame: np.n
     err = (err * use).sum(1) / np.maximum(use.sum(1), 1)
     return RowFit(start=keep, R=problem.rotation(x, rows).detach(), t=ray_depth_to_transl(x[:, 3:6]).detach(),
                    pose=pose, shape=problem.shape(x).detach(), loss=loss, err=err, diverged=diverged | bad)
+
+
+def temporal_pass(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame: np.ndarray, kp: torch.Tensor,
+                  usable: np.ndarray, K: torch.Tensor, dist: torch.Tensor, rows: RowFit, cfg: Stage1Config,
+                  strength: float) -> RowFit:
+    """The last pose step (``cfg.anneal[-1]``) run on all frames at once, with a temporal term.
+
+    The term is ``strength`` times, per keypoint and triple of consecutive frames, the squared second
+    difference of the model keypoints in the camera frame, measured in px at the middle frame's
+    depth (f / z): a Whittaker smoother of the bodies rather than of the detections
+    (:func:`mcd.stages.keypoints.smoothing_strength`), in E_J's px^2. The frames start where ``rows``
+    (fitted up to the step before) left them, keep their depth anchor there and their shapes
+    (held). frame: (n,) frame index of each row (in order); kp: (n, K, 3); usable: (n, K). A pass
+    that goes non-finite or does not lower the energy is undone.
+    """
+    n = len(frame)
+    triple = np.flatnonzero((frame[2:] - frame[1:-1] == 1) & (frame[1:-1] - frame[:-2] == 1))
+    shared = cfg.shape_mode != "per_frame"
+    problem = CandidateEnergy(model, prior, free, kp, K, dist, rows.R, cfg, per_frame_shape=False)
+    problem.shared_shape = rows.shape[:1] if shared else rows.shape  # held: expands to the rows
+    root = transl_to_ray_depth(rows.t)
+    if cfg.depth_anchor_weight > 0:
+        problem.depth_anchor = root[:, 2].clone()
+    step, every = cfg.anneal[-1], torch.arange(n)
+    mid = torch.as_tensor(triple + 1, dtype=torch.long)
+    focal = float(K[0, 0])
+
+    def energy(x: torch.Tensor) -> torch.Tensor:
+        e = problem.energy(x, every, step).sum()
+        if len(mid):
+            P = problem.keypoints_cam(x, every)
+            d2 = P[mid + 1] - 2.0 * P[mid] + P[mid - 1]
+            scale = focal / P[mid, :, 2].detach().mean(1).clamp_min(MIN_PROJECT_DEPTH)
+            e = e + strength * (d2.square().sum((1, 2)) * scale.square()).sum()
+        return e
+
+    x0 = problem.pack(torch.zeros(n, 3, dtype=rows.t.dtype), root, rows.pose[:, free])
+    x = x0.clone().requires_grad_(True)
+    with model.fixed_shape(rows.shape[:1]) if shared else contextlib.nullcontext():
+        with torch.no_grad():
+            before = float(energy(x0))
+        shared_lbfgs(x, lambda: energy(x), step.iterations, cfg.lbfgs_history)
+        with torch.no_grad():
+            after = float(energy(x)) if torch.isfinite(x).all() else float("inf")
+    if not after < before:
+        return rows
+    with torch.no_grad():
+        x = x.detach()
+        pose = problem.pose(x)
+        loss = problem.energy(x, every, step).numpy().astype(np.float64)
+        uv = project_points(problem.keypoints_cam(x, every, pose), K, dist)
+        err = (uv - kp[..., :2]).norm(dim=-1).numpy()
+    err = (err * usable).sum(1) / np.maximum(usable.sum(1), 1)
+    return RowFit(start=rows.start, R=problem.rotation(x, every), t=ray_depth_to_transl(x[:, 3:6]), pose=pose,
+                  shape=rows.shape, loss=loss, err=err, diverged=rows.diverged)
 
 
 def _best_per_frame(frame: np.ndarray, loss: np.ndarray) -> np.ndarray:

@@ -30,6 +30,8 @@ Steps:
    (``Stage1Config.depth_anchor_weight``), and detections noisier than
    ``Stage1Config.noise_reference_px`` (estimated from their second differences in time) get
    stronger pose priors: with weak priors the limbs chase noise and the body drifts toward the camera.
+   For such detections the last pose step is run on all frames at once, with a temporal term
+   (``Stage1Config.temporal_factor``, :func:`~mcd.stages.pose_steps.temporal_pass`).
 4. Frames without usable keypoints are skipped and filled from their neighbours
    (rotations slerped); no value is NaN.
 
@@ -54,8 +56,8 @@ from mcd.body import BodyModel, BodyParams
 from mcd.body.pose_prior import PosePrior
 from mcd.stages.config import Stage1Config
 from mcd.stages.hypotheses import rigid_fits, start_hypotheses, start_poses, start_rows
-from mcd.stages.keypoints import check_camera, check_keypoints_2d, detection_noise_px
-from mcd.stages.pose_steps import RowFit, fit_rows
+from mcd.stages.keypoints import check_camera, check_keypoints_2d, detection_noise_px, smoothing_strength
+from mcd.stages.pose_steps import RowFit, fit_rows, temporal_pass
 from mcd.stages.report import FrameReport
 
 #: Frame flags of :class:`Stage1Result`.
@@ -79,7 +81,7 @@ class Stage1Result:
     reprojection_px: (T,) mean distance between projected model keypoints and usable detections (px);
         0 for skipped frames.
     flags: T tuples of FLAG_* strings.
-    timings: seconds per step ("init", "rigid", "pose", "total") and "per_frame" (total / T).
+    timings: seconds per step ("init", "rigid", "pose", "temporal", "total") and "per_frame" (total / T).
     detection_noise_px: the detections' noise estimate (``detection_noise_px``), None when too few frames.
     prior_scale: the factor the pose and hyperbend prior weights were scaled by for that noise.
     """
@@ -190,11 +192,13 @@ class _FrameFits:
 
 def _fit_frames(model: BodyModel, prior: PosePrior, free: torch.Tensor, kp: torch.Tensor, usable: np.ndarray,
                 K: torch.Tensor, dist: torch.Tensor, shape0: torch.Tensor, axes: np.ndarray,
-                cfg: Stage1Config) -> _FrameFits:
+                cfg: Stage1Config, frame: np.ndarray, temporal: float = 0.0) -> _FrameFits:
     """Fit n frames that have usable keypoints.
 
     kp: (n, K, 3) detections (unusable ones zeroed); usable: (n, K); shape0: (n, S) per-frame or
-    (1, S) shared starting shape.
+    (1, S) shared starting shape; frame: (n,) their frame indices; temporal: the strength of the
+    temporal term of the last pose step, then run on all frames at once
+    (:func:`~mcd.stages.pose_steps.temporal_pass`; 0: per frame, as the others).
     """
     n = len(kp)
     flags: list[set[str]] = [set() for _ in range(n)]
@@ -236,12 +240,15 @@ def _fit_frames(model: BodyModel, prior: PosePrior, free: torch.Tensor, kp: torc
         out.diverged |= ~torch.isfinite(fits.score[starts[out.start]]).numpy()
         return out
 
+    # With a temporal term the last pose step runs on all frames at once, after the retries.
+    joint = temporal > 0.0 and len(cfg.anneal) > cfg.hypothesis_steps
+    row_cfg = dataclasses.replace(cfg, anneal=cfg.anneal[:-1]) if joint else cfg
     tic = time.perf_counter()
     others = tried.clone()
     others[torch.arange(n), main] = False
     extra_f, extra_o = others.nonzero(as_tuple=True)
     starts = torch.cat([rows_of(torch.arange(n), main), rows_of(extra_f, extra_o)])
-    rows = run(starts, cfg, shape0)
+    rows = run(starts, row_cfg, shape0)
     flipped = (torch.as_tensor(hyp.orient)[starts[rows.start]] != main).numpy()
     # A frame that ends far above the sequence's median energy had a bad start: fit it again
     # from its best orientation not yet tried (shape held) and keep the lower energy.
@@ -250,13 +257,17 @@ def _fit_frames(model: BodyModel, prior: PosePrior, free: torch.Tensor, kp: torc
     if len(retry):
         untried = torch.where(tried[retry], torch.full_like(score[retry], float("inf")), score[retry])
         held = shape0 if cfg.shape_mode == "per_frame" else rows.shape[:1]
-        second = run(rows_of(retry, untried.argmin(1)), dataclasses.replace(cfg, optimize_shape=False), held)
+        second = run(rows_of(retry, untried.argmin(1)), dataclasses.replace(row_cfg, optimize_shape=False), held)
         for j, i in enumerate(retry.numpy()):
             flags[i].add(FLAG_RETRIED)
             if second.loss[j] < rows.loss[i]:
                 rows.take(i, second, j)
                 flipped[i] = True
     timings["pose"] = time.perf_counter() - tic
+    tic = time.perf_counter()
+    if joint:
+        rows = temporal_pass(model, prior, free, frame, kp, usable, K, dist, rows, cfg, temporal)
+    timings["temporal"] = time.perf_counter() - tic
     for i in range(n):
         if flipped[i]:
             flags[i].add(FLAG_FLIPPED)
@@ -311,12 +322,14 @@ def fit_stage1(
     flags: list[set[str]] = [set() if v else {FLAG_NO_KEYPOINTS} for v in valid]
     noise = detection_noise_px(kp_np, usable)
     fit_cfg, prior_scale = noise_scaled_config(cfg, noise)
+    temporal = 0.0 if cfg.noise_reference_px is None else cfg.temporal_factor * smoothing_strength(
+        noise, cfg.noise_reference_px)
     if prior_scale > 1.0:
         for t in fitted:
             flags[t].add(FLAG_NOISY_DETECTIONS)
     params = model.default_params(T).replace(shape=shape0.expand(T, -1).clone())
     loss, reproj = np.zeros(T), np.zeros(T)
-    timings = {"init": time.perf_counter() - start, "rigid": 0.0, "pose": 0.0}
+    timings = {"init": time.perf_counter() - start, "rigid": 0.0, "pose": 0.0, "temporal": 0.0}
     if fitted.size == 0:
         # Nothing to fit: bodies at rest, facing the camera, at the default depth; all finite.
         R = torch.as_tensor(np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]) @ axes.T, dtype=dt)
@@ -326,7 +339,8 @@ def fit_stage1(
         kp_fit = torch.as_tensor(np.where(usable[fitted, :, None], kp_np[fitted], 0.0), dtype=dt)
         shape_fit = shape0[fitted] if cfg.shape_mode == "per_frame" else shape0
         with _torch_threads(cfg.torch_threads):
-            result = _fit_frames(model, prior, free, kp_fit, usable[fitted], K_t, dist_t, shape_fit, axes, fit_cfg)
+            result = _fit_frames(model, prior, free, kp_fit, usable[fitted], K_t, dist_t, shape_fit, axes, fit_cfg,
+                                 fitted, temporal)
         timings.update(result.timings)
         rows = result.rows
         for i, t in enumerate(fitted):
