@@ -306,6 +306,9 @@ def test_bad_keypoints_raise_naming_frame_and_keypoint(low):
 # ----------------------------------------------------------------------------- fits
 FAST = Stage1Config(anneal=tuple(dataclasses.replace(s, iterations=max(5, s.iterations // 2))
                                  for s in Stage1Config().anneal))
+# synthetic_view's frames are independent images (other postures, other cameras), not a motion: their
+# second differences read as noise, and a temporal term would tie unrelated bodies together.
+IMAGES = dataclasses.replace(FAST, temporal_factor=0.0)
 
 
 @pytest.mark.slow
@@ -330,7 +333,7 @@ def test_noise_free_fit_with_known_shape_recovers_pose_and_translation(low, seed
 def test_flip_check_picks_the_right_orientation(low):
     """Bodies seen from the side (shoulders aligned in the image), facing either way."""
     view = synthetic_view(["standing", "standing", "seated", "seated"], seed=5, yaw_deg=[90, -90, 90, -90])
-    res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low, FAST)
+    res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low, IMAGES)
     assert all(FLAG_FLIP_TRIED in f for f in res.flags)
     angle = roma.rotvec_geodesic_distance(res.params.global_orient, view.params.global_orient.to(torch.float32))
     assert float(angle.max()) < np.radians(30), np.degrees(angle.numpy())
@@ -361,7 +364,7 @@ def test_noisy_fit_accuracy(low):
     """sigma = 2 px detections with dropouts, unknown shape (the benchmark runs the full set)."""
     view = synthetic_view(["seated", "standing", "lying", "seated", "lying", "seated"], seed=21, noise_px=2.0,
                           dropout=0.05)
-    res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low)
+    res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low, Stage1Config(temporal_factor=0.0))
     assert pa_pje(fitted_main_joints(res.params), view.main_joints).mean_mm < 60.0
     assert np.all(res.reprojection_px < 5.0)
 
@@ -425,7 +428,7 @@ def test_depth_anchor_keeps_noisy_bodies_from_drifting_toward_the_camera(low):
     depth_err = {}
     for w in (0.0, 1.0e4):
         res = fit_stage1(view.keypoints, view.K, view.dist, (WIDTH, HEIGHT), low,
-                         dataclasses.replace(FAST, depth_anchor_weight=w))
+                         dataclasses.replace(IMAGES, depth_anchor_weight=w))
         depth_err[w] = float((res.params.transl[:, 2] / view.params.transl[:, 2] - 1.0).abs().mean())
     # measured: 0.27 unanchored, 0.22 anchored
     assert depth_err[1.0e4] < depth_err[0.0] - 0.03, depth_err
