@@ -483,6 +483,37 @@ def test_temporal_pass_steadies_the_frames_of_a_noisy_motion(low):
     torch.testing.assert_close(a.params.pose, b.params.pose, rtol=0, atol=0)
 
 
+def test_consecutive_triples_skip_gaps():
+    from mcd.stages.pose_steps import consecutive_triples
+
+    np.testing.assert_array_equal(consecutive_triples(np.array([0, 1, 2, 4, 5, 6, 7])), [0, 3, 4])
+    assert len(consecutive_triples(np.array([0, 2, 4]))) == 0 and len(consecutive_triples(np.array([3]))) == 0
+
+
+def test_a_failed_joint_step_falls_back_to_the_last_step_per_frame(low, monkeypatch):
+    """Fault injection: the joint L-BFGS returns non-finite values; every frame still ends with its
+    last step, fitted per frame, and nothing non-finite comes out."""
+    import mcd.stages.pose_steps as pose_steps
+
+    real = pose_steps.shared_lbfgs
+
+    def broken(variable, energy, iterations, history):
+        if variable.ndim == 2 and variable.shape[0] > 1:  # the joint step's (n, D) rows, not a (1, S) shape
+            with torch.no_grad():
+                variable.fill_(float("nan"))
+            return
+        real(variable, energy, iterations, history)
+
+    view, truth, kp, joints = _noisy_motion(seed=26, T=6, noise_px=12.0)
+    ok = fit_stage1(kp, view.K, view.dist, (WIDTH, HEIGHT), low, FAST)
+    monkeypatch.setattr(pose_steps, "shared_lbfgs", broken)
+    res = fit_stage1(kp, view.K, view.dist, (WIDTH, HEIGHT), low, FAST)
+    assert all(torch.isfinite(getattr(res.params, k)).all() for k in ("pose", "transl", "global_orient"))
+    assert not any("diverged" in f for f in res.flags)
+    # per frame the last step fits the detections at least as closely as the temporally tied one
+    assert res.reprojection_px.mean() <= ok.reprojection_px.mean() + 0.5
+
+
 def test_fit_is_deterministic_and_fits_per_frame_shapes(low):
     view = synthetic_view(["seated", "standing"], seed=22, noise_px=2.0)
     tiny = Stage1Config(camera_iterations=5, anneal=(AnnealStep(100.0, 10.0, 3.0, 5),), shape_mode="per_frame")

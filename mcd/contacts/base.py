@@ -55,14 +55,19 @@ def temporal_mean(probs, window: int) -> np.ndarray:
     return (csum[hi] - csum[lo]) / (hi - lo)[:, None]
 
 
+def _check_rings(rings) -> int:
+    if int(rings) != rings or rings < 0:
+        raise ValueError(f"rings: expected an integer >= 0, got {rings}")
+    return int(rings)
+
+
 def spatial_mean(probs, faces, rings: int) -> np.ndarray:
     """(T, V) float64: each vertex's probabilities (T, V) averaged over the vertices within ``rings``
     edges of it on the body mesh (faces: (F, 3)), itself included; rings 0 returns them unchanged."""
     p = np.asarray(probs.detach().cpu() if isinstance(probs, torch.Tensor) else probs, dtype=np.float64)
     if p.ndim != 2:
         raise ValueError(f"probs: expected a (T, V) array, got shape {p.shape}")
-    if int(rings) != rings or rings < 0:
-        raise ValueError(f"rings: expected an integer >= 0, got {rings}")
+    rings = _check_rings(rings)
     if rings == 0:
         return p
     f = np.asarray(faces.detach().cpu() if isinstance(faces, torch.Tensor) else faces)
@@ -85,10 +90,9 @@ def spatial_support(probs, faces, rings: int, share: float) -> np.ndarray:
     if not 0.0 <= share <= 1.0:
         raise ValueError(f"share: expected in [0, 1], got {share}")
     p = spatial_mean(probs, faces, 0)
-    mean = spatial_mean(p, faces, rings)
-    if rings == 0 or share == 0.0:
+    if _check_rings(rings) == 0 or share == 0.0:
         return p
-    return p * np.minimum(1.0, mean / share)
+    return p * np.minimum(1.0, spatial_mean(p, faces, rings) / share)
 
 
 def body_vertices(body, num_vertices: int) -> torch.Tensor:

@@ -88,7 +88,8 @@ class Stage1Config(DictConfig):
         Per frame, a noisy body turns, bends and moves in depth from one frame to the next (on
         ``quick`` at 10 px, 10-55 deg between frames of a seated shift). Swept on ``quick`` at 5 / 10 px
         (docs/method.md): 3. 0 switches it off; frames that are not a motion (independent images)
-        read as noise and must switch it off, or the reference (None) with it.
+        read as noise and must switch it off, or the reference (None) with it. Needs the shared
+        shape and more anneal steps than ``hypothesis_steps`` (else every step runs per frame).
     torch_threads: torch intra-op threads during the fit (restored afterwards); None leaves torch's
         setting. The fit's tensors are small, so more threads mostly add synchronisation; 1 is the
         default (``benchmarks/bench_stage1.py --threads N`` measures it).

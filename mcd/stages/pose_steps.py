@@ -13,6 +13,7 @@ keypoints, F free pose joints, P pose joints, S shape size.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -202,6 +203,12 @@ def fit_rows(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame: np.n
                    pose=pose, shape=problem.shape(x).detach(), loss=loss, err=err, diverged=diverged | bad)
 
 
+def consecutive_triples(frame: np.ndarray) -> np.ndarray:
+    """Indices i of the rows (i, i + 1, i + 2) whose frame indices (n,) are three consecutive frames."""
+    frame = np.asarray(frame)
+    return np.flatnonzero((frame[2:] - frame[1:-1] == 1) & (frame[1:-1] - frame[:-2] == 1))
+
+
 def temporal_pass(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame: np.ndarray, kp: torch.Tensor,
                   usable: np.ndarray, K: torch.Tensor, dist: torch.Tensor, rows: RowFit, cfg: Stage1Config,
                   strength: float) -> RowFit:
@@ -211,20 +218,22 @@ def temporal_pass(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame:
     difference of the model keypoints in the camera frame, measured in px at the middle frame's
     depth (f / z): a Whittaker smoother of the bodies rather than of the detections
     (:func:`mcd.stages.keypoints.smoothing_strength`), in E_J's px^2. The frames start where ``rows``
-    (fitted up to the step before) left them, keep their depth anchor there and their shapes
-    (held). frame: (n,) frame index of each row (in order); kp: (n, K, 3); usable: (n, K). A pass
-    that goes non-finite or does not lower the energy is undone.
+    (fitted up to the step before, with the shape shared) left them, are anchored to that depth and
+    keep the shape (held). frame: (n,) frame index of each row (in order); kp: (n, K, 3); usable:
+    (n, K). Where the joint L-BFGS goes non-finite or does not lower the energy, the last step runs
+    per frame instead (as without the term), so every frame ends with it. One L-BFGS over all
+    frames with the step's iterations: on long sequences it ends less converged than per frame.
     """
+    if cfg.shape_mode == "per_frame":
+        raise ValueError("temporal_pass: expected the shared shape mode, got per-frame shapes")
     n = len(frame)
-    triple = np.flatnonzero((frame[2:] - frame[1:-1] == 1) & (frame[1:-1] - frame[:-2] == 1))
-    shared = cfg.shape_mode != "per_frame"
+    mid = torch.as_tensor(consecutive_triples(frame) + 1, dtype=torch.long)
     problem = CandidateEnergy(model, prior, free, kp, K, dist, rows.R, cfg, per_frame_shape=False)
-    problem.shared_shape = rows.shape[:1] if shared else rows.shape  # held: expands to the rows
+    problem.shared_shape = rows.shape[:1]
     root = transl_to_ray_depth(rows.t)
     if cfg.depth_anchor_weight > 0:
         problem.depth_anchor = root[:, 2].clone()
     step, every = cfg.anneal[-1], torch.arange(n)
-    mid = torch.as_tensor(triple + 1, dtype=torch.long)
     focal = float(K[0, 0])
 
     def energy(x: torch.Tensor) -> torch.Tensor:
@@ -238,23 +247,26 @@ def temporal_pass(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame:
 
     x0 = problem.pack(torch.zeros(n, 3, dtype=rows.t.dtype), root, rows.pose[:, free])
     x = x0.clone().requires_grad_(True)
-    with model.fixed_shape(rows.shape[:1]) if shared else contextlib.nullcontext():
+    diverged = rows.diverged
+    with model.fixed_shape(rows.shape[:1]):
         with torch.no_grad():
             before = float(energy(x0))
         shared_lbfgs(x, lambda: energy(x), step.iterations, cfg.lbfgs_history)
         with torch.no_grad():
             after = float(energy(x)) if torch.isfinite(x).all() else float("inf")
-    if not after < before:
-        return rows
-    with torch.no_grad():
+    if after < before:
         x = x.detach()
+    else:  # the last step per frame, the shape held
+        x, bad, _ = _anneal(problem, x0, (step,), dataclasses.replace(cfg, optimize_shape=False))
+        diverged = diverged | bad
+    with torch.no_grad():
         pose = problem.pose(x)
         loss = problem.energy(x, every, step).numpy().astype(np.float64)
         uv = project_points(problem.keypoints_cam(x, every, pose), K, dist)
         err = (uv - kp[..., :2]).norm(dim=-1).numpy()
     err = (err * usable).sum(1) / np.maximum(usable.sum(1), 1)
-    return RowFit(start=rows.start, R=problem.rotation(x, every), t=ray_depth_to_transl(x[:, 3:6]), pose=pose,
-                  shape=rows.shape, loss=loss, err=err, diverged=rows.diverged)
+    return RowFit(start=rows.start, R=problem.rotation(x, every).detach(), t=ray_depth_to_transl(x[:, 3:6]).detach(),
+                  pose=pose.detach(), shape=rows.shape, loss=loss, err=err, diverged=diverged)
 
 
 def _best_per_frame(frame: np.ndarray, loss: np.ndarray) -> np.ndarray:

@@ -241,7 +241,7 @@ def _fit_frames(model: BodyModel, prior: PosePrior, free: torch.Tensor, kp: torc
         return out
 
     # With a temporal term the last pose step runs on all frames at once, after the retries.
-    joint = temporal > 0.0 and len(cfg.anneal) > cfg.hypothesis_steps
+    joint = temporal > 0.0 and len(cfg.anneal) > cfg.hypothesis_steps and cfg.shape_mode != "per_frame"
     row_cfg = dataclasses.replace(cfg, anneal=cfg.anneal[:-1]) if joint else cfg
     tic = time.perf_counter()
     others = tried.clone()
