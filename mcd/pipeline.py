@@ -207,8 +207,7 @@ def run_smplifyx(inputs: FitInputs, cfg: FitConfig) -> MethodOutput:
 def _stage2_start(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result) -> Stage1Result:
     """Stage 1 realigned onto the image as Stage 2 starts (``Stage2Config.realign_iterations``), before
     the contacts are estimated: a posture-based estimator judges a body turned away from the image by
-    its wrong posture (a seated start turned 60 deg got no contact at all). ``run_stage2`` then finds
-    these bodies at their best fit and keeps them."""
+    its wrong posture (a seated start turned 60 deg got no contact at all)."""
     dt = inputs.body_model.dtype
     params = stage2_realigned(inputs.body_model, s1.params, torch.as_tensor(inputs.keypoints, dtype=dt),
                               torch.as_tensor(inputs.K, dtype=dt), torch.as_tensor(inputs.dist, dtype=dt), cfg.stage2)
@@ -216,8 +215,10 @@ def _stage2_start(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result) -> Stage1
 
 
 def _stage2(inputs: FitInputs, cfg: FitConfig, s1: Stage1Result, probs: np.ndarray) -> Stage2Result:
+    """Stage 2 from ``s1`` as :func:`_stage2_start` realigned it (``run_stage2`` does not realign again)."""
     return run_stage2(s1.params, inputs.keypoints, inputs.person_masks, probs, inputs.scene_cam, inputs.K,
-                      inputs.dist, inputs.body_model, cfg.stage2, frame_gaps=inputs.frame_gaps)
+                      inputs.dist, inputs.body_model, replace(cfg.stage2, realign_iterations=0),
+                      frame_gaps=inputs.frame_gaps)
 
 
 def _stage2_output(s1: Stage1Result, s2: Stage2Result, probs: np.ndarray) -> MethodOutput:

@@ -88,7 +88,11 @@ class CandidateEnergy:
     def energy(self, x, rows, step: AnnealStep, shared=None) -> torch.Tensor:
         """(b,) energy of rows at a step's weights (a shared shape's prior excluded)."""
         pose = self.pose(x)
-        e = self.data_term(self.keypoints_cam(x, rows, pose, shared), rows)
+        return self.energy_of(self.keypoints_cam(x, rows, pose, shared), x, rows, pose, step)
+
+    def energy_of(self, points_cam, x, rows, pose, step: AnnealStep) -> torch.Tensor:
+        """:meth:`energy` of the rows' model keypoints ``points_cam`` (b, K, 3), already evaluated."""
+        e = self.data_term(points_cam, rows)
         e = e + step.pose_prior_weight * neutral_pull_term(pose, self.prior)
         e = e + self.cfg.joint_limit_weight * joint_limit_term(pose, self.prior)
         e = e + step.hyperbend_weight * hyperbend_term(pose, self.prior)
@@ -237,9 +241,10 @@ def temporal_pass(model: BodyModel, prior: PosePrior, free: torch.Tensor, frame:
     focal = float(K[0, 0])
 
     def energy(x: torch.Tensor) -> torch.Tensor:
-        e = problem.energy(x, every, step).sum()
+        pose = problem.pose(x)
+        P = problem.keypoints_cam(x, every, pose)
+        e = problem.energy_of(P, x, every, pose, step).sum()
         if len(mid):
-            P = problem.keypoints_cam(x, every)
             d2 = P[mid + 1] - 2.0 * P[mid] + P[mid - 1]
             scale = focal / P[mid, :, 2].detach().mean(1).clamp_min(MIN_PROJECT_DEPTH)
             e = e + strength * (d2.square().sum((1, 2)) * scale.square()).sum()

@@ -19,7 +19,8 @@ from mcd.optim.loop import chunked_adam, constant_rate
 from mcd.stages.raycast_contacts import FrameHits
 from mcd.stages.stage2_config import Stage2Config
 
-__all__ = ["realigned_start", "stage2_realigned", "sequence_depth_ratio", "rescaled_start", "temporal_outliers", "interpolated_offsets"]
+__all__ = ["realigned_start", "stage2_realigned", "sequence_depth_ratio", "rescaled_start", "temporal_outliers",
+           "interpolated_offsets"]
 
 
 def realigned_start(model: BodyModel, params: BodyParams, keypoints: torch.Tensor, K: torch.Tensor,

@@ -114,6 +114,11 @@ def part_cellcount(part: SoftPart, options: MjcfOptions) -> tuple[int, int, int]
     return int(n[0]), int(n[1]), int(n[2])
 
 
+def _grid_nodes(part: SoftPart, options: MjcfOptions) -> tuple[int, int, int]:
+    """Background-grid nodes per axis of an interpolated flex: ``order`` (at least 1) per cell, plus one."""
+    return tuple(max(options.order, 1) * c + 1 for c in part_cellcount(part, options))
+
+
 def _pin_gridranges(part: SoftPart, n_nodes: tuple[int, int, int]) -> list[str]:
     """``grid_pins="face"``: one gridrange per pinned face, every grid node on it."""
     hi = [n - 1 for n in n_nodes]
@@ -140,7 +145,7 @@ def contact_pinned_grid_nodes(part: SoftPart, options: MjcfOptions) -> np.ndarra
     """
     order = max(options.order, 1)
     cells = np.array(part_cellcount(part, options))
-    n_nodes = order * cells + 1
+    n_nodes = np.array(_grid_nodes(part, options))
     lo, hi = part.tet.nodes.min(axis=0), part.tet.nodes.max(axis=0)
     mask = np.zeros(tuple(n_nodes), bool)
     if not len(part.pinned_nodes):
@@ -200,7 +205,7 @@ def _flex_xml(parent: ET.Element, part: SoftPart, o: MjcfOptions) -> None:
         if ranges:
             ET.SubElement(flex, "pin", gridrange=" ".join(ranges))
     elif o.order:
-        for r in _pin_gridranges(part, tuple(o.order * c + 1 for c in cells)):
+        for r in _pin_gridranges(part, _grid_nodes(part, o)):
             ET.SubElement(flex, "pin", gridrange=r)
     elif len(part.pinned_nodes):
         ET.SubElement(flex, "pin", id=_ints(part.pinned_nodes))
